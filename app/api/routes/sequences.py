@@ -1,0 +1,77 @@
+"""Sequences and their frames."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, status
+
+from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
+from app.api.listing import Page
+from app.models import FramePublic, SequenceCreate, SequencePublic, SequenceUpdate
+from app.services import sequences as sequence_service
+
+router = APIRouter(prefix="/api/sequences", tags=["sequences"])
+
+Limit = Annotated[int, Query(ge=1, le=5000)]
+Offset = Annotated[int, Query(ge=0)]
+
+
+@router.get("")
+def list_sequences(
+    _user: ViewerUser, session: SessionDep, limit: Limit = 500, offset: Offset = 0
+) -> Page[SequencePublic]:
+    rows = sequence_service.list_sequences(session, limit=limit, offset=offset)
+    data = [SequencePublic.model_validate(s) for s in rows]
+    return Page(data=data, count=len(data))
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_sequence(
+    body: SequenceCreate, lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+) -> SequencePublic:
+    sequence = sequence_service.create_sequence(
+        session, data=body, data_dir=runtime.settings.data_dir, actor_id=lead.id
+    )
+    return SequencePublic.model_validate(sequence)
+
+
+@router.get("/{sequence_id}")
+def get_sequence(sequence_id: int, _user: ViewerUser, session: SessionDep) -> SequencePublic:
+    return SequencePublic.model_validate(
+        sequence_service.get_sequence(session, sequence_id=sequence_id)
+    )
+
+
+@router.patch("/{sequence_id}")
+def update_sequence(
+    sequence_id: int, body: SequenceUpdate, lead: LeadUser, session: SessionDep
+) -> SequencePublic:
+    sequence = sequence_service.update_sequence(
+        session, sequence_id=sequence_id, data=body, actor_id=lead.id
+    )
+    return SequencePublic.model_validate(sequence)
+
+
+@router.delete("/{sequence_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_sequence(
+    sequence_id: int, lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+) -> None:
+    sequence_service.delete_sequence(
+        session, sequence_id=sequence_id, data_dir=runtime.settings.data_dir, actor_id=lead.id
+    )
+
+
+@router.get("/{sequence_id}/frames")
+def list_frames(
+    sequence_id: int,
+    _user: ViewerUser,
+    session: SessionDep,
+    limit: Limit = 1000,
+    offset: Offset = 0,
+) -> Page[FramePublic]:
+    rows = sequence_service.list_frames(
+        session, sequence_id=sequence_id, limit=limit, offset=offset
+    )
+    data = [FramePublic.model_validate(f) for f in rows]
+    return Page(data=data, count=len(data))

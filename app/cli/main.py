@@ -1,0 +1,122 @@
+"""The ``arborist`` command line. Each command opens the runtime it needs; nothing at import time."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Annotated
+
+import typer
+
+from app import __version__
+from app.cli import db_cmd, jobs_cmd, user_cmd
+from app.cli.common import fail, open_runtime
+
+app = typer.Typer(
+    name="arborist",
+    help="Arborist: stereo-camera forest recordings to labeled 3-D training sets and tree maps.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(db_cmd.app, name="db")
+app.add_typer(user_cmd.app, name="user")
+app.add_typer(jobs_cmd.app, name="jobs")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"arborist {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug messages.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version.")
+    ] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Bind address (ARBORIST_HOST).")] = None,
+    port: Annotated[int | None, typer.Option(help="Port (ARBORIST_PORT).")] = None,
+    worker: Annotated[
+        bool, typer.Option("--worker/--no-worker", help="Run a job worker in the server process.")
+    ] = True,
+) -> None:
+    """Run the web server (dashboard and API), with an in-process job worker by default."""
+    import uvicorn
+
+    from app.main import create_app
+
+    runtime = open_runtime()  # check the schema before binding, for a clear message
+    settings = runtime.settings
+    runtime.close()
+    application = create_app(settings, start_worker=worker and settings.worker_in_process)
+    bind_host = host or settings.host
+    bind_port = port or settings.port
+    typer.echo(f"Arborist {__version__} on http://{bind_host}:{bind_port}/  (data: {settings.data_dir})")
+    uvicorn.run(application, host=bind_host, port=bind_port, log_level="info")
+
+
+@app.command("worker")
+def worker_command(
+    once: Annotated[bool, typer.Option(help="Run at most one job, then exit.")] = False,
+) -> None:
+    """Run a standalone job worker; several may share one database."""
+    from app.jobs.worker import Worker
+
+    runtime = open_runtime()
+    worker = Worker(engine=runtime.engine, settings=runtime.settings)
+    typer.echo(f"worker {worker.worker_id} on {runtime.settings.resolved_database_url}")
+    try:
+        if once:
+            job = worker.run_once()
+            typer.echo(f"ran job {job.id}" if job else "no job queued")
+        else:
+            import signal
+
+            signal.signal(signal.SIGTERM, lambda *_: worker.stop())
+            worker.run_forever()
+    except KeyboardInterrupt:
+        worker.stop()
+    finally:
+        runtime.close()
+
+
+@app.command()
+def demo(
+    host: Annotated[str | None, typer.Option(help="Bind address.")] = None,
+    port: Annotated[int | None, typer.Option(help="Port.")] = None,
+) -> None:
+    """Start the server with a fresh admin account whose password is printed once."""
+    from app.cli.demo import prepare_demo
+
+    username, password = prepare_demo()
+    typer.echo("")
+    typer.echo("  Arborist demo")
+    typer.echo(f"  user:     {username}")
+    typer.echo(f"  password: {password}   (shown only now)")
+    typer.echo("")
+    serve(host=host, port=port, worker=True)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
+
+
+__all__ = ["app", "fail", "main"]

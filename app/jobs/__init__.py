@@ -1,0 +1,1 @@
+"""The job system: kinds and their handlers, the worker loop, the executor factory."""

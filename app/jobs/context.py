@@ -1,0 +1,80 @@
+"""What a running job's handler sees: its parameters, progress reporting and cancellation."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from sqlalchemy.engine import Engine
+
+from app.db.engine import session_scope
+from app.services import jobs as job_service
+from app.settings import Settings
+
+
+class JobCancelled(Exception):
+    """Raised inside a handler when its job was cancelled (or taken away from this worker)."""
+
+
+@dataclass
+class JobContext:
+    """Handed to a job handler.
+
+    ``progress(fraction, message)`` records progress (rate-limited to one write per
+    ``min_interval_s``) and raises :class:`JobCancelled` when cancellation was requested or the job is
+    no longer this worker's. ``check_cancelled()`` does only the latter, from the latest heartbeat.
+    """
+
+    job_id: int
+    worker_id: str
+    engine: Engine
+    settings: Settings
+    min_interval_s: float = 0.5
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _lost: bool = False
+    _last_write: float = 0.0
+
+    def progress(self, fraction: float, message: str | None = None, *, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_write >= self.min_interval_s or fraction >= 1.0:
+            self._last_write = now
+            with session_scope(self.engine) as session:
+                lease = job_service.report_progress(
+                    session,
+                    job_id=self.job_id,
+                    worker_id=self.worker_id,
+                    progress=fraction,
+                    message=message,
+                )
+            self.note_lease(owned=lease.owned, cancel_requested=lease.cancel_requested)
+        self.check_cancelled()
+
+    def note_lease(self, *, owned: bool, cancel_requested: bool) -> None:
+        if not owned:
+            self._lost = True
+        if cancel_requested or not owned:
+            self._stop.set()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._stop.is_set()
+
+    @property
+    def lost(self) -> bool:
+        """True when the job was taken away from this worker (re-queued or finished elsewhere)."""
+        return self._lost
+
+    def check_cancelled(self) -> None:
+        if self._stop.is_set():
+            raise JobCancelled("job lost by this worker" if self._lost else "job cancelled")
+
+    def progress_callback(self, start: float = 0.0, end: float = 1.0) -> Callable[[int, int], None]:
+        """A ``(done, total)`` callback mapping onto the fraction range ``[start, end]``."""
+
+        def callback(done: int, total: int) -> None:
+            fraction = start + (end - start) * (done / total if total else 1.0)
+            self.progress(fraction, f"{done}/{total}")
+
+        return callback

@@ -1,0 +1,17 @@
+"""The executor chosen by settings (``ARBORIST_EXECUTOR``)."""
+
+from __future__ import annotations
+
+from pipeline.executor import Executor, ProcessPoolExecutor, SerialExecutor
+
+from app.settings import ExecutorKind, Settings
+
+
+def make_executor(settings: Settings) -> Executor:
+    if settings.executor == ExecutorKind.serial:
+        return SerialExecutor()
+    if settings.executor == ExecutorKind.local:
+        return ProcessPoolExecutor(settings.executor_workers)
+    raise ValueError(
+        "ARBORIST_EXECUTOR=ray is not available in this version; use 'local' or 'serial'"
+    )

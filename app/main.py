@@ -1,0 +1,75 @@
+"""The app factory. Nothing happens at import time: ``create_app()`` builds, the lifespan starts."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
+
+from app import __version__
+from app.api.errors import install_error_handlers
+from app.api.routes import audit, auth, health, jobs, sequences, users
+from app.runtime import Runtime
+from app.settings import Settings, get_settings
+
+STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
+
+PUBLIC_PATHS = frozenset({"/api/health", "/api/auth/login", "/", "/login", "/favicon.ico"})
+"""Routes that answer without a user (besides ``/static`` and the API docs)."""
+
+
+def create_app(settings: Settings | None = None, *, start_worker: bool | None = None) -> FastAPI:
+    """Build the FastAPI application.
+
+    Parameters
+    ----------
+    settings : Settings, optional
+        Defaults to the settings from the environment.
+    start_worker : bool, optional
+        Run a job worker thread inside the server; defaults to ``settings.worker_in_process``.
+    """
+    resolved = settings or get_settings()
+    run_worker = resolved.worker_in_process if start_worker is None else start_worker
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        runtime = Runtime.open(resolved)
+        app.state.runtime = runtime
+        if run_worker:
+            runtime.start_worker()
+        try:
+            yield
+        finally:
+            runtime.close()
+
+    app = FastAPI(
+        title="Arborist",
+        version=__version__,
+        description="Stereo-camera forest recordings to labeled 3-D training sets and tree maps.",
+        lifespan=lifespan,
+    )
+    install_error_handlers(app)
+    for module in (health, auth, users, sequences, jobs, audit):
+        app.include_router(module.router)
+    _mount_dashboard(app)
+    return app
+
+
+def _mount_dashboard(app: FastAPI) -> None:
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/login", include_in_schema=False)
+    def login_page() -> FileResponse:
+        return FileResponse(STATIC_DIR / "login.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon() -> RedirectResponse:
+        return RedirectResponse("/static/favicon.svg")

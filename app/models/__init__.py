@@ -1,0 +1,62 @@
+"""Table models and their API shapes (families ``XBase``, ``XCreate``, ``XUpdate``, ``X``, ``XPublic``).
+
+Importing this package registers every table on ``SQLModel.metadata`` (used by Alembic).
+"""
+
+from app.models.audit import AuditEvent, AuditEventPublic
+from app.models.cluster import (
+    Box,
+    Cluster,
+    ClusterPublic,
+    ClusterSet,
+    ClusterSetPublic,
+    ClusterSource,
+    ClusterStatus,
+)
+from app.models.common import utcnow
+from app.models.dataset import Dataset, DatasetPublic, ModelRun, ModelRunPublic
+from app.models.job import Job, JobCreate, JobPublic, JobStatus
+from app.models.sequence import (
+    Frame,
+    FramePublic,
+    Sequence,
+    SequenceCreate,
+    SequencePublic,
+    SequenceStatus,
+    SequenceUpdate,
+)
+from app.models.user import AuthSession, Role, User, UserCreate, UserPublic, UserUpdate
+
+__all__ = [
+    "AuditEvent",
+    "AuditEventPublic",
+    "AuthSession",
+    "Box",
+    "Cluster",
+    "ClusterPublic",
+    "ClusterSet",
+    "ClusterSetPublic",
+    "ClusterSource",
+    "ClusterStatus",
+    "Dataset",
+    "DatasetPublic",
+    "Frame",
+    "FramePublic",
+    "Job",
+    "JobCreate",
+    "JobPublic",
+    "JobStatus",
+    "ModelRun",
+    "ModelRunPublic",
+    "Role",
+    "Sequence",
+    "SequenceCreate",
+    "SequencePublic",
+    "SequenceStatus",
+    "SequenceUpdate",
+    "User",
+    "UserCreate",
+    "UserPublic",
+    "UserUpdate",
+    "utcnow",
+]

@@ -1,0 +1,122 @@
+"""Clustering runs of a sequence's map and their clusters (tree candidates)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from enum import StrEnum
+from typing import Any
+
+from pydantic import BaseModel
+from sqlalchemy import Column, String, UniqueConstraint
+from sqlmodel import Field, SQLModel
+
+from app.models.common import JSONType, UTCDateTime, utcnow
+
+
+class ClusterStatus(StrEnum):
+    proposed = "proposed"
+    accepted = "accepted"
+    deleted = "deleted"
+    candidate = "candidate"
+
+
+class ClusterSource(StrEnum):
+    auto = "auto"
+    manual = "manual"
+    model = "model"
+
+
+class Box(BaseModel):
+    """The one box convention: centre (m), size (m), yaw (rad) about z, world frame."""
+
+    cx: float
+    cy: float
+    cz: float
+    dx: float
+    dy: float
+    dz: float
+    yaw: float = 0.0
+
+
+class ClusterSet(SQLModel, table=True):
+    """One clustering run of a sequence's global map, with the parameters it used."""
+
+    __tablename__ = "cluster_set"
+
+    id: int | None = Field(default=None, primary_key=True)
+    sequence_id: int = Field(foreign_key="sequence.id", index=True, ondelete="CASCADE")
+    algorithm: str = Field(default="dbscan", max_length=64)
+    params: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
+    cluster_count: int = Field(default=0, ge=0)
+    parent_id: int | None = Field(default=None, foreign_key="cluster_set.id", ondelete="SET NULL")
+    job_id: int | None = Field(default=None, foreign_key="job.id", ondelete="SET NULL")
+    created_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
+    created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+
+
+class ClusterSetPublic(SQLModel):
+    id: int
+    sequence_id: int
+    algorithm: str
+    params: dict[str, Any]
+    cluster_count: int
+    parent_id: int | None
+    created_at: datetime
+
+
+class ClusterBase(SQLModel):
+    status: ClusterStatus = Field(
+        default=ClusterStatus.proposed, sa_column=Column(String(16), nullable=False, index=True)
+    )
+    source: ClusterSource = Field(
+        default=ClusterSource.auto, sa_column=Column(String(16), nullable=False)
+    )
+    box_cx: float
+    box_cy: float
+    box_cz: float
+    box_dx: float = Field(ge=0)
+    box_dy: float = Field(ge=0)
+    box_dz: float = Field(ge=0)
+    box_yaw: float = 0.0
+    point_count: int = Field(default=0, ge=0)
+    diameter_m: float | None = Field(default=None, ge=0)
+    height_m: float | None = Field(default=None, ge=0)
+
+
+class Cluster(ClusterBase, table=True):
+    __table_args__ = (UniqueConstraint("cluster_set_id", "label", name="uq_cluster_set_label"),)
+
+    id: int | None = Field(default=None, primary_key=True)
+    cluster_set_id: int = Field(foreign_key="cluster_set.id", index=True, ondelete="CASCADE")
+    label: int = Field(description="Label of the cluster's points in the set's labels array.")
+    version: int = Field(default=1, ge=1, description="Optimistic-concurrency counter.")
+    reviewed_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
+    reviewed_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
+    created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+
+    @property
+    def box(self) -> Box:
+        return Box(
+            cx=self.box_cx,
+            cy=self.box_cy,
+            cz=self.box_cz,
+            dx=self.box_dx,
+            dy=self.box_dy,
+            dz=self.box_dz,
+            yaw=self.box_yaw,
+        )
+
+
+class ClusterPublic(SQLModel):
+    id: int
+    cluster_set_id: int
+    label: int
+    status: ClusterStatus
+    source: ClusterSource
+    box: Box
+    point_count: int
+    diameter_m: float | None
+    height_m: float | None
+    version: int
+    reviewed_by_id: int | None
+    reviewed_at: datetime | None

@@ -1,0 +1,1 @@
+"""The service layer: keyword-only functions on a session. The only place that commits."""

@@ -1,0 +1,122 @@
+"""Sequences: registration, listing, deletion. Their arrays live under ``<data_dir>/sequences/<id>``."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from sqlalchemy.exc import IntegrityError
+from sqlmodel import Session, col, select
+
+from app.models import Frame, Sequence, SequenceCreate, SequenceUpdate, utcnow
+from app.services import audit
+from app.services.errors import Conflict, NotFound
+
+
+def storage_path(data_dir: Path, sequence: Sequence) -> Path:
+    """Absolute directory of a sequence's arrays."""
+    return data_dir / sequence.storage_dir
+
+
+def create_sequence(
+    session: Session,
+    *,
+    data: SequenceCreate,
+    data_dir: Path,
+    actor_id: int | None,
+    source_format: str = "",
+) -> Sequence:
+    """Register a sequence (no frames yet) and create its storage directory. Commits."""
+    if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
+        raise Conflict(f"a sequence named {data.name!r} already exists")
+    sequence = Sequence.model_validate(data, update={"created_by_id": actor_id,
+                                                     "source_format": source_format})
+    session.add(sequence)
+    try:
+        session.flush()
+    except IntegrityError as exc:
+        session.rollback()
+        raise Conflict(f"a sequence named {data.name!r} already exists") from exc
+    sequence.storage_dir = f"sequences/{sequence.id}"
+    storage_path(data_dir, sequence).mkdir(parents=True, exist_ok=True)
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="sequence.create",
+        object_type="sequence",
+        object_id=sequence.id,
+        after={"name": sequence.name, "source": sequence.source},
+    )
+    session.commit()
+    session.refresh(sequence)
+    return sequence
+
+
+def get_sequence(session: Session, *, sequence_id: int) -> Sequence:
+    sequence = session.get(Sequence, sequence_id)
+    if sequence is None:
+        raise NotFound(f"sequence {sequence_id} not found")
+    return sequence
+
+
+def list_sequences(session: Session, *, limit: int = 500, offset: int = 0) -> list[Sequence]:
+    query = select(Sequence).order_by(col(Sequence.id)).offset(offset).limit(limit)
+    return list(session.exec(query))
+
+
+def update_sequence(
+    session: Session, *, sequence_id: int, data: SequenceUpdate, actor_id: int | None
+) -> Sequence:
+    sequence = get_sequence(session, sequence_id=sequence_id)
+    before = {"description": sequence.description}
+    changes = data.model_dump(exclude_unset=True)
+    for key, value in changes.items():
+        setattr(sequence, key, value)
+    sequence.updated_at = utcnow()
+    session.add(sequence)
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="sequence.update",
+        object_type="sequence",
+        object_id=sequence_id,
+        before=before,
+        after=changes,
+    )
+    session.commit()
+    session.refresh(sequence)
+    return sequence
+
+
+def delete_sequence(
+    session: Session, *, sequence_id: int, data_dir: Path, actor_id: int | None
+) -> None:
+    """Delete a sequence, its frames, clusters and stored arrays. Commits, then removes files."""
+    sequence = get_sequence(session, sequence_id=sequence_id)
+    directory = storage_path(data_dir, sequence) if sequence.storage_dir else None
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="sequence.delete",
+        object_type="sequence",
+        object_id=sequence_id,
+        before={"name": sequence.name, "frame_count": sequence.frame_count},
+    )
+    session.delete(sequence)
+    session.commit()
+    if directory is not None and directory.is_dir():
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def list_frames(
+    session: Session, *, sequence_id: int, limit: int = 1000, offset: int = 0
+) -> list[Frame]:
+    get_sequence(session, sequence_id=sequence_id)
+    query = (
+        select(Frame)
+        .where(Frame.sequence_id == sequence_id)
+        .order_by(col(Frame.index))
+        .offset(offset)
+        .limit(limit)
+    )
+    return list(session.exec(query))
