@@ -38,8 +38,12 @@ class Settings(BaseSettings):
     )
     host: str = Field(default="127.0.0.1", description="Address the server binds to.")
     port: int = Field(default=8000, ge=1, le=65535, description="Port the server binds to.")
-    executor: ExecutorKind = Field(default=ExecutorKind.local, description="Frame-parallel executor.")
-    executor_workers: int = Field(default=0, ge=0, description="Processes for the local pool; 0 = cores.")
+    executor: ExecutorKind = Field(
+        default=ExecutorKind.local, description="Frame-parallel executor."
+    )
+    executor_workers: int = Field(
+        default=0, ge=0, description="Processes for the local pool; 0 = cores."
+    )
     worker_in_process: bool = Field(default=True, description="Run a job worker inside `serve`.")
     worker_poll_s: float = Field(default=0.5, gt=0, description="Idle poll interval of a worker.")
     heartbeat_s: float = Field(default=2.0, gt=0, description="Heartbeat interval of running jobs.")
@@ -48,7 +52,9 @@ class Settings(BaseSettings):
     )
     job_max_attempts: int = Field(default=3, ge=1, description="Attempts before a job is failed.")
     session_ttl_h: float = Field(default=24.0 * 7, gt=0, description="Login session lifetime.")
-    cookie_secure: bool = Field(default=False, description="Mark the session cookie Secure (HTTPS).")
+    cookie_secure: bool = Field(
+        default=False, description="Mark the session cookie Secure (HTTPS)."
+    )
     secret_key: str | None = Field(
         default=None, description="Overrides the key stored in <data_dir>/secret_key.", repr=False
     )

@@ -84,7 +84,9 @@ class ProcessPoolExecutor:
 
     def _get_pool(self) -> _Pool:
         if self._pool is None:
-            method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else None
+            method = (
+                "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else None
+            )
             context = multiprocessing.get_context(method)
             self._pool = _Pool(max_workers=self.max_workers, mp_context=context)
         return self._pool

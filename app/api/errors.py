@@ -36,12 +36,13 @@ STATUS_BY_ERROR: dict[type[DomainError], int] = {
 def status_for(exc: DomainError) -> int:
     for cls in type(exc).__mro__:
         if cls in STATUS_BY_ERROR:
-            return STATUS_BY_ERROR[cls]  # type: ignore[index]
+            return STATUS_BY_ERROR[cls]
     return 400
 
 
 async def _domain_error(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, DomainError)  # noqa: S101  (registered for DomainError only)
+    if not isinstance(exc, DomainError):  # registered for DomainError only
+        return await _unexpected(_request, exc)
     status = status_for(exc)
     body: dict[str, object] = {"detail": exc.detail}
     if isinstance(exc, Conflict) and exc.current is not None:
@@ -51,19 +52,24 @@ async def _domain_error(_request: Request, exc: Exception) -> JSONResponse:
 
 
 async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)  # noqa: S101
+    if not isinstance(exc, RequestValidationError):  # registered for RequestValidationError only
+        return await _unexpected(_request, exc)
     problems = []
     for err in exc.errors():
         loc = ".".join(str(part) for part in err.get("loc", ()) if part != "body")
         problems.append(f"{loc or 'request'}: {err.get('msg', 'invalid')}")
     return JSONResponse(
-        {"detail": "; ".join(problems) or "invalid request", "errors": jsonable_encoder(exc.errors())},
+        {
+            "detail": "; ".join(problems) or "invalid request",
+            "errors": jsonable_encoder(exc.errors()),
+        },
         status_code=422,
     )
 
 
 async def _http_error(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, StarletteHTTPException)  # noqa: S101
+    if not isinstance(exc, StarletteHTTPException):  # registered for StarletteHTTPException only
+        return await _unexpected(_request, exc)
     detail = exc.detail if isinstance(exc.detail, str) else jsonable_encoder(exc.detail)
     return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=exc.headers)
 

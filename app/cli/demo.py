@@ -21,7 +21,8 @@ def prepare_demo() -> tuple[str, str]:
             user = user_service.get_user_by_name(session, username=DEMO_ADMIN)
             if user is None or user.id is None:
                 user_service.create_user(
-                    session, data=UserCreate(username=DEMO_ADMIN, role=Role.admin, password=password)
+                    session,
+                    data=UserCreate(username=DEMO_ADMIN, role=Role.admin, password=password),
                 )
             else:
                 user_service.update_user(

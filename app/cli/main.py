@@ -62,7 +62,9 @@ def serve(
     application = create_app(settings, start_worker=worker and settings.worker_in_process)
     bind_host = host or settings.host
     bind_port = port or settings.port
-    typer.echo(f"Arborist {__version__} on http://{bind_host}:{bind_port}/  (data: {settings.data_dir})")
+    typer.echo(
+        f"Arborist {__version__} on http://{bind_host}:{bind_port}/  (data: {settings.data_dir})"
+    )
     uvicorn.run(application, host=bind_host, port=bind_port, log_level="info")
 
 

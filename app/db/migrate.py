@@ -67,7 +67,9 @@ def ensure_schema(engine: Engine, url: str) -> str:
             )
         upgrade(url)
         return "created"
-    known = {rev.revision for rev in ScriptDirectory.from_config(alembic_config(url)).walk_revisions()}
+    known = {
+        rev.revision for rev in ScriptDirectory.from_config(alembic_config(url)).walk_revisions()
+    }
     if current not in known:
         raise DatabaseOutOfDate(
             f"database is at revision {current}, which this version of Arborist does not know "

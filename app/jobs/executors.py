@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pipeline.executor import Executor, ProcessPoolExecutor, SerialExecutor
-
 from app.settings import ExecutorKind, Settings
+from pipeline.executor import Executor, ProcessPoolExecutor, SerialExecutor
 
 
 def make_executor(settings: Settings) -> Executor:

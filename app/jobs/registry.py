@@ -46,7 +46,9 @@ class JobKind:
                 f"{'.'.join(str(p) for p in err['loc']) or 'params'}: {err['msg']}"
                 for err in exc.errors()
             )
-            raise InvalidInput(f"invalid parameters for job kind {self.name!r}: {problems}") from exc
+            raise InvalidInput(
+                f"invalid parameters for job kind {self.name!r}: {problems}"
+            ) from exc
         return model.model_dump(mode="json")
 
     def resolve_handler(self) -> Handler:
@@ -56,7 +58,7 @@ class JobKind:
         func = getattr(importlib.import_module(module_name), attr)
         if not callable(func):
             raise TypeError(f"handler {self.handler} of job kind {self.name} is not callable")
-        return func  # type: ignore[no-any-return]
+        return func
 
 
 _KINDS: dict[str, JobKind] = {}

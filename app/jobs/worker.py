@@ -84,7 +84,8 @@ class Worker:
     # --- one job ------------------------------------------------------------------------------
 
     def _run(self, job: Job) -> None:
-        assert job.id is not None  # noqa: S101  (claimed rows have ids)
+        if job.id is None:
+            raise RuntimeError("job row without id")
         ctx = JobContext(
             job_id=job.id, worker_id=self.worker_id, engine=self.engine, settings=self.settings
         )
@@ -102,7 +103,10 @@ class Worker:
             kind, payload = outcome
             if kind == "succeeded":
                 done = job_service.complete(
-                    session, job_id=job.id, worker_id=self.worker_id, result=payload
+                    session,
+                    job_id=job.id,
+                    worker_id=self.worker_id,
+                    result=payload if isinstance(payload, dict) else {},
                 )
             elif kind == "cancelled":
                 done = job_service.mark_cancelled(session, job_id=job.id, worker_id=self.worker_id)
@@ -149,7 +153,9 @@ class WorkerThread:
 
     def __init__(self, worker: Worker) -> None:
         self.worker = worker
-        self._thread = threading.Thread(target=worker.run_forever, name="arborist-worker", daemon=True)
+        self._thread = threading.Thread(
+            target=worker.run_forever, name="arborist-worker", daemon=True
+        )
 
     def start(self) -> None:
         self._thread.start()

@@ -14,7 +14,9 @@ class AuditEvent(SQLModel, table=True):
     __tablename__ = "audit_event"
 
     id: int | None = Field(default=None, primary_key=True)
-    user_id: int | None = Field(default=None, foreign_key="user.id", index=True, ondelete="SET NULL")
+    user_id: int | None = Field(
+        default=None, foreign_key="user.id", index=True, ondelete="SET NULL"
+    )
     action: str = Field(max_length=64, index=True)
     object_type: str = Field(max_length=64)
     object_id: int | None = Field(default=None, index=True)

@@ -7,10 +7,10 @@ from enum import StrEnum
 from typing import Any
 
 from pydantic import BaseModel
-from sqlalchemy import Column, String, UniqueConstraint
+from sqlalchemy import UniqueConstraint
 from sqlmodel import Field, SQLModel
 
-from app.models.common import JSONType, UTCDateTime, utcnow
+from app.models.common import JSONType, UTCDateTime, enum_column, utcnow
 
 
 class ClusterStatus(StrEnum):
@@ -66,11 +66,9 @@ class ClusterSetPublic(SQLModel):
 
 class ClusterBase(SQLModel):
     status: ClusterStatus = Field(
-        default=ClusterStatus.proposed, sa_column=Column(String(16), nullable=False, index=True)
+        default=ClusterStatus.proposed, sa_column=enum_column(ClusterStatus, index=True)
     )
-    source: ClusterSource = Field(
-        default=ClusterSource.auto, sa_column=Column(String(16), nullable=False)
-    )
+    source: ClusterSource = Field(default=ClusterSource.auto, sa_column=enum_column(ClusterSource))
     box_cx: float
     box_cy: float
     box_cz: float

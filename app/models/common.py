@@ -5,7 +5,8 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import JSON, DateTime
+from sqlalchemy import JSON, Column, DateTime
+from sqlalchemy import Enum as SAEnum
 from sqlalchemy.types import TypeDecorator
 
 
@@ -36,3 +37,18 @@ class UTCDateTime(TypeDecorator[datetime]):
 
 
 JSONType = JSON
+
+
+def enum_column(enum_cls: type[Any], *, index: bool = False) -> Column[Any]:
+    """A VARCHAR(16) column that loads as ``enum_cls`` members (stored by value, no DB enum type)."""
+    return Column(
+        SAEnum(
+            enum_cls,
+            native_enum=False,
+            create_constraint=False,
+            length=16,
+            values_callable=lambda members: [m.value for m in members],
+        ),
+        nullable=False,
+        index=index,
+    )

@@ -12,7 +12,10 @@ from app.models.common import JSONType, UTCDateTime, utcnow
 
 class DatasetBase(SQLModel):
     name: str = Field(
-        min_length=1, max_length=128, regex=r"^[A-Za-z0-9_.-]+$", sa_column_kwargs={"unique": True}
+        min_length=1,
+        max_length=128,
+        schema_extra={"pattern": r"^[A-Za-z0-9_.-]+$"},
+        sa_column_kwargs={"unique": True},
     )
     description: str = Field(default="", max_length=4000)
 
@@ -43,7 +46,7 @@ class DatasetPublic(DatasetBase):
 
 
 class ModelRunBase(SQLModel):
-    name: str = Field(min_length=1, max_length=128, regex=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field(min_length=1, max_length=128, schema_extra={"pattern": r"^[A-Za-z0-9_.-]+$"})
     config: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
 
 

@@ -6,10 +6,9 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import Column, String
 from sqlmodel import Field, SQLModel
 
-from app.models.common import JSONType, UTCDateTime, utcnow
+from app.models.common import JSONType, UTCDateTime, enum_column, utcnow
 
 
 class JobStatus(StrEnum):
@@ -36,7 +35,7 @@ class JobCreate(JobBase):
 class Job(JobBase, table=True):
     id: int | None = Field(default=None, primary_key=True)
     status: JobStatus = Field(
-        default=JobStatus.queued, sa_column=Column(String(16), nullable=False, index=True)
+        default=JobStatus.queued, sa_column=enum_column(JobStatus, index=True)
     )
     progress: float = Field(default=0.0, ge=0.0, le=1.0)
     message: str = Field(default="", max_length=2000)

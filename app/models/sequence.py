@@ -6,10 +6,10 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import Column, String, UniqueConstraint
+from sqlalchemy import UniqueConstraint
 from sqlmodel import Field, SQLModel
 
-from app.models.common import JSONType, UTCDateTime, utcnow
+from app.models.common import JSONType, UTCDateTime, enum_column, utcnow
 
 
 class SequenceStatus(StrEnum):
@@ -21,7 +21,10 @@ class SequenceStatus(StrEnum):
 
 class SequenceBase(SQLModel):
     name: str = Field(
-        min_length=1, max_length=128, regex=r"^[A-Za-z0-9_.-]+$", sa_column_kwargs={"unique": True}
+        min_length=1,
+        max_length=128,
+        schema_extra={"pattern": r"^[A-Za-z0-9_.-]+$"},
+        sa_column_kwargs={"unique": True},
     )
     source: str = Field(default="", max_length=1024, description="Where the recording came from.")
     description: str = Field(default="", max_length=4000)
@@ -41,7 +44,7 @@ class Sequence(SequenceBase, table=True):
     calibration: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
     frame_count: int = Field(default=0, ge=0)
     status: SequenceStatus = Field(
-        default=SequenceStatus.registered, sa_column=Column(String(16), nullable=False)
+        default=SequenceStatus.registered, sa_column=enum_column(SequenceStatus)
     )
     storage_dir: str = Field(default="", max_length=512, description="Relative to the data dir.")
     review_complete: bool = False

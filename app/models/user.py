@@ -5,10 +5,9 @@ from __future__ import annotations
 from datetime import datetime
 from enum import StrEnum
 
-from sqlalchemy import Column, String
 from sqlmodel import Field, SQLModel
 
-from app.models.common import UTCDateTime, utcnow
+from app.models.common import UTCDateTime, enum_column, utcnow
 
 
 class Role(StrEnum):
@@ -33,9 +32,12 @@ _RANKS = {Role.viewer: 0, Role.annotator: 1, Role.lead: 2, Role.admin: 3}
 
 class UserBase(SQLModel):
     username: str = Field(
-        min_length=1, max_length=64, regex=r"^[A-Za-z0-9_.@-]+$", sa_column_kwargs={"unique": True}
+        min_length=1,
+        max_length=64,
+        schema_extra={"pattern": r"^[A-Za-z0-9_.@-]+$"},
+        sa_column_kwargs={"unique": True},
     )
-    role: Role = Field(default=Role.viewer, sa_column=Column(String(16), nullable=False))
+    role: Role = Field(default=Role.viewer, sa_column=enum_column(Role))
     is_active: bool = True
 
 

@@ -40,7 +40,8 @@ def login(
         user.password_hash = hash_password(password)
     token = secrets.token_urlsafe(TOKEN_BYTES)
     now = utcnow()
-    assert user.id is not None  # noqa: S101  (a loaded row always has an id)
+    if user.id is None:
+        raise RuntimeError("user row without id")
     session.add(
         AuthSession(
             token_hash=token_hash(token, secret_key=secret_key),
@@ -51,7 +52,9 @@ def login(
     )
     user.last_login_at = now
     session.add(user)
-    audit.record(session, user_id=user.id, action="auth.login", object_type="user", object_id=user.id)
+    audit.record(
+        session, user_id=user.id, action="auth.login", object_type="user", object_id=user.id
+    )
     session.commit()
     session.refresh(user)
     return token, user
@@ -62,7 +65,9 @@ def resolve_token(session: Session, *, token: str, secret_key: str) -> User:
     if not token or len(token) > 256:
         raise AuthenticationRequired("not authenticated")
     row = session.exec(
-        select(AuthSession).where(AuthSession.token_hash == token_hash(token, secret_key=secret_key))
+        select(AuthSession).where(
+            AuthSession.token_hash == token_hash(token, secret_key=secret_key)
+        )
     ).first()
     if row is None or row.revoked_at is not None or row.expires_at <= utcnow():
         raise AuthenticationRequired("session expired or invalid; log in again")
@@ -75,14 +80,20 @@ def resolve_token(session: Session, *, token: str, secret_key: str) -> User:
 def logout(session: Session, *, token: str, secret_key: str) -> bool:
     """Revoke the session of ``token``. Returns whether one was open. Commits."""
     row = session.exec(
-        select(AuthSession).where(AuthSession.token_hash == token_hash(token, secret_key=secret_key))
+        select(AuthSession).where(
+            AuthSession.token_hash == token_hash(token, secret_key=secret_key)
+        )
     ).first()
     if row is None or row.revoked_at is not None:
         return False
     row.revoked_at = utcnow()
     session.add(row)
     audit.record(
-        session, user_id=row.user_id, action="auth.logout", object_type="user", object_id=row.user_id
+        session,
+        user_id=row.user_id,
+        action="auth.logout",
+        object_type="user",
+        object_id=row.user_id,
     )
     session.commit()
     return True

@@ -18,9 +18,12 @@ class NotFound(DomainError):
 
 
 class Conflict(DomainError):
-    """The request conflicts with the stored state (409); ``current`` is that state, if any."""
+    """The request conflicts with the stored state (409).
 
-    def __init__(self, detail: str, *, current: Any = None) -> None:
+    ``current`` is the stored state as plain JSON data (a dict), taken before the session ends.
+    """
+
+    def __init__(self, detail: str, *, current: dict[str, Any] | None = None) -> None:
         super().__init__(detail)
         self.current = current
 

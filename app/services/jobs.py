@@ -85,21 +85,29 @@ def request_cancel(session: Session, *, job_id: int, actor_id: int | None) -> Jo
     """Cancel a queued job now, or ask the worker of a running job to stop. Commits."""
     job = get_job(session, job_id=job_id)
     if JobStatus(job.status).finished:
-        raise Conflict(f"job {job_id} has already {job.status}", current=job)
+        raise Conflict(
+            f"job {job_id} has already {job.status}", current=job.model_dump(mode="json")
+        )
     now = utcnow()
-    result = session.exec(  # type: ignore[call-overload]
+    result = session.exec(
         update(Job)
         .where(col(Job.id) == job_id, col(Job.status) == JobStatus.queued)
-        .values(status=JobStatus.cancelled, cancel_requested=True, finished_at=now,
-                message="cancelled before it started")
+        .values(
+            status=JobStatus.cancelled,
+            cancel_requested=True,
+            finished_at=now,
+            message="cancelled before it started",
+        )
     )
     if result.rowcount == 0:
-        session.exec(  # type: ignore[call-overload]
+        session.exec(
             update(Job)
             .where(col(Job.id) == job_id, col(Job.status) == JobStatus.running)
             .values(cancel_requested=True, message="cancellation requested")
         )
-    audit.record(session, user_id=actor_id, action="job.cancel", object_type="job", object_id=job_id)
+    audit.record(
+        session, user_id=actor_id, action="job.cancel", object_type="job", object_id=job_id
+    )
     session.commit()
     session.refresh(job)
     return job
@@ -131,7 +139,7 @@ def claim_next(session: Session, *, worker_id: str, kinds: list[str] | None = No
             session.rollback()
             return None
         now = utcnow()
-        result = session.exec(  # type: ignore[call-overload]
+        result = session.exec(
             update(Job)
             .where(col(Job.id) == candidate, col(Job.status) == JobStatus.queued)
             .values(
@@ -151,7 +159,7 @@ def claim_next(session: Session, *, worker_id: str, kinds: list[str] | None = No
 
 
 def _owned_update(session: Session, job_id: int, worker_id: str, **values: Any) -> bool:
-    result = session.exec(  # type: ignore[call-overload]
+    result = session.exec(
         update(Job)
         .where(
             col(Job.id) == job_id,
@@ -178,7 +186,10 @@ def heartbeat(session: Session, *, job_id: int, worker_id: str) -> Lease:
 def report_progress(
     session: Session, *, job_id: int, worker_id: str, progress: float, message: str | None = None
 ) -> Lease:
-    values: dict[str, Any] = {"progress": min(max(float(progress), 0.0), 1.0), "heartbeat_at": utcnow()}
+    values: dict[str, Any] = {
+        "progress": min(max(float(progress), 0.0), 1.0),
+        "heartbeat_at": utcnow(),
+    }
     if message is not None:
         values["message"] = message[:2000]
     owned = _owned_update(session, job_id, worker_id, **values)
@@ -189,21 +200,36 @@ def complete(
     session: Session, *, job_id: int, worker_id: str, result: dict[str, Any] | None
 ) -> bool:
     return _owned_update(
-        session, job_id, worker_id, status=JobStatus.succeeded, progress=1.0, result=result,
-        finished_at=utcnow(), message="done",
+        session,
+        job_id,
+        worker_id,
+        status=JobStatus.succeeded,
+        progress=1.0,
+        result=result,
+        finished_at=utcnow(),
+        message="done",
     )
 
 
 def fail(session: Session, *, job_id: int, worker_id: str, error: str) -> bool:
     return _owned_update(
-        session, job_id, worker_id, status=JobStatus.failed, error=error[:20000],
-        finished_at=utcnow(), message=error.splitlines()[0][:2000] if error else "failed",
+        session,
+        job_id,
+        worker_id,
+        status=JobStatus.failed,
+        error=error[:20000],
+        finished_at=utcnow(),
+        message=error.splitlines()[0][:2000] if error else "failed",
     )
 
 
 def mark_cancelled(session: Session, *, job_id: int, worker_id: str) -> bool:
     return _owned_update(
-        session, job_id, worker_id, status=JobStatus.cancelled, finished_at=utcnow(),
+        session,
+        job_id,
+        worker_id,
+        status=JobStatus.cancelled,
+        finished_at=utcnow(),
         message="cancelled",
     )
 
@@ -237,23 +263,36 @@ def requeue_stale(
             col(Job.heartbeat_at) == job.heartbeat_at,
         )
         if job.cancel_requested:
-            values: dict[str, Any] = {"status": JobStatus.cancelled, "finished_at": now,
-                                      "message": f"cancelled; worker {who} stopped responding"}
+            values: dict[str, Any] = {
+                "status": JobStatus.cancelled,
+                "finished_at": now,
+                "message": f"cancelled; worker {who} stopped responding",
+            }
             requeued = False
         elif job.attempts >= job.max_attempts:
-            msg = (f"worker {who} stopped sending heartbeats (last {last}); gave up after "
-                   f"{job.attempts} attempt(s)")
+            msg = (
+                f"worker {who} stopped sending heartbeats (last {last}); gave up after "
+                f"{job.attempts} attempt(s)"
+            )
             values = {"status": JobStatus.failed, "finished_at": now, "error": msg, "message": msg}
             requeued = False
         else:
-            msg = (f"re-queued: worker {who} stopped sending heartbeats (last {last}); "
-                   f"attempt {job.attempts} of {job.max_attempts} lost")
-            values = {"status": JobStatus.queued, "worker_id": None, "heartbeat_at": None,
-                      "progress": 0.0, "message": msg}
+            msg = (
+                f"re-queued: worker {who} stopped sending heartbeats (last {last}); "
+                f"attempt {job.attempts} of {job.max_attempts} lost"
+            )
+            values = {
+                "status": JobStatus.queued,
+                "worker_id": None,
+                "heartbeat_at": None,
+                "progress": 0.0,
+                "message": msg,
+            }
             requeued = True
-        result = session.exec(update(Job).where(*guard).values(**values))  # type: ignore[call-overload]
+        result = session.exec(update(Job).where(*guard).values(**values))
         if result.rowcount == 1:
-            assert job.id is not None  # noqa: S101
+            if job.id is None:
+                raise RuntimeError("job row without id")
             reaped.append(Reaped(job_id=job.id, requeued=requeued, message=str(values["message"])))
     session.commit()
     return reaped

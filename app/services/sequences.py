@@ -29,8 +29,9 @@ def create_sequence(
     """Register a sequence (no frames yet) and create its storage directory. Commits."""
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
-    sequence = Sequence.model_validate(data, update={"created_by_id": actor_id,
-                                                     "source_format": source_format})
+    sequence = Sequence.model_validate(
+        data, update={"created_by_id": actor_id, "source_format": source_format}
+    )
     session.add(sequence)
     try:
         session.flush()

@@ -48,7 +48,11 @@ def login(
 
 @router.post("/logout")
 def logout(
-    request: Request, response: Response, _user: CurrentUser, session: SessionDep, runtime: RuntimeDep
+    request: Request,
+    response: Response,
+    _user: CurrentUser,
+    session: SessionDep,
+    runtime: RuntimeDep,
 ) -> dict[str, bool]:
     token = request_token(request) or ""
     revoked = auth_service.logout(session, token=token, secret_key=runtime.secret_key)

@@ -30,6 +30,8 @@ def get_user(user_id: int, _admin: AdminUser, session: SessionDep) -> UserPublic
 
 
 @router.patch("/{user_id}")
-def update_user(user_id: int, body: UserUpdate, admin: AdminUser, session: SessionDep) -> UserPublic:
+def update_user(
+    user_id: int, body: UserUpdate, admin: AdminUser, session: SessionDep
+) -> UserPublic:
     user = user_service.update_user(session, user_id=user_id, data=body, actor_id=admin.id)
     return UserPublic.model_validate(user)

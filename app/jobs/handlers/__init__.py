@@ -1,0 +1,1 @@
+"""Job handlers: each turns typed parameters into service and pipeline calls."""

@@ -1,0 +1,162 @@
+"""The ``arborist`` command line, run as a real process."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from sqlalchemy import text
+
+from app.db.engine import make_engine
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(
+    data_dir: Path, *args: str, stdin: str | None = None, timeout: float = 120
+) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, ARBORIST_DATA_DIR=str(data_dir))
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli.main", *args],
+        cwd=ROOT,
+        env=env,
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_help_lists_the_commands(tmp_path: Path) -> None:
+    result = run_cli(tmp_path, "--help")
+    assert result.returncode == 0
+    for command in ("serve", "worker", "demo", "db", "user", "jobs"):
+        assert command in result.stdout
+
+
+def test_user_add_generated_and_stdin_passwords(tmp_path: Path) -> None:
+    generated = run_cli(tmp_path, "user", "add", "alice", "--role", "lead")
+    assert generated.returncode == 0, generated.stderr
+    assert "created user alice (role lead" in generated.stdout
+    password_line = [ln for ln in generated.stdout.splitlines() if ln.startswith("password: ")]
+    assert len(password_line) == 1
+    assert len(password_line[0].split(": ", 1)[1]) >= 16
+
+    from_stdin = run_cli(
+        tmp_path,
+        "user",
+        "add",
+        "bob",
+        "--role",
+        "viewer",
+        "--password-stdin",
+        stdin="bobs-password-1\n",
+    )
+    assert from_stdin.returncode == 0, from_stdin.stderr
+    assert "password:" not in from_stdin.stdout
+
+    duplicate = run_cli(tmp_path, "user", "add", "bob", "--password-stdin", stdin="whatever-123\n")
+    assert duplicate.returncode == 1
+    assert "user 'bob' already exists" in duplicate.stderr
+    short = run_cli(tmp_path, "user", "add", "carol", "--password-stdin", stdin="short\n")
+    assert short.returncode == 1
+    assert "at least 8 characters" in short.stderr
+    bad_role = run_cli(tmp_path, "user", "add", "dave", "--role", "god")
+    assert bad_role.returncode == 2
+    listing = run_cli(tmp_path, "user", "list")
+    assert [ln.split()[1] for ln in listing.stdout.splitlines()] == ["alice", "bob"]
+
+
+def test_db_upgrade_current_downgrade(tmp_path: Path) -> None:
+    up = run_cli(tmp_path, "db", "upgrade")
+    assert up.returncode == 0, up.stderr
+    assert "database at revision 0001" in up.stdout
+    current = run_cli(tmp_path, "db", "current")
+    assert "current: 0001" in current.stdout
+    down = run_cli(tmp_path, "db", "downgrade", "base")
+    assert "database at revision base" in down.stdout
+
+
+def test_out_of_date_database_is_refused_with_a_hint(tmp_path: Path) -> None:
+    assert run_cli(tmp_path, "db", "upgrade").returncode == 0
+    engine = make_engine(f"sqlite:///{tmp_path / 'arborist.db'}")
+    with engine.begin() as conn:
+        conn.execute(text("UPDATE alembic_version SET version_num = 'zzzz'"))
+    engine.dispose()
+    result = run_cli(tmp_path, "user", "list")
+    assert result.returncode == 1
+    assert "revision zzzz" in result.stderr
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[tuple[str, Path]]:
+    port = _free_port()
+    env = dict(os.environ, ARBORIST_DATA_DIR=str(tmp_path), ARBORIST_EXECUTOR="serial")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli.main", "serve", "--port", str(port)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        if proc.poll() is not None:
+            pytest.fail(f"server exited: {proc.stdout.read() if proc.stdout else ''}")
+        time.sleep(0.2)
+    else:
+        proc.kill()
+        pytest.fail("server did not answer /api/health")
+    yield base, tmp_path
+    proc.terminate()
+    proc.wait(timeout=20)
+
+
+def test_serve_end_to_end(server: tuple[str, Path]) -> None:
+    base, data_dir = server
+    assert httpx.get(f"{base}/api/health").json()["status"] == "ok"
+    login_page = httpx.get(f"{base}/login")
+    assert login_page.status_code == 200
+    assert "<form" in login_page.text
+    anonymous = httpx.get(f"{base}/api/sequences")
+    assert anonymous.status_code == 401
+    assert anonymous.json() == {"detail": "not authenticated"}
+    added = run_cli(
+        data_dir,
+        "user",
+        "add",
+        "erin",
+        "--role",
+        "lead",
+        "--password-stdin",
+        stdin="erins-password\n",
+    )
+    assert added.returncode == 0, added.stderr
+    login = httpx.post(
+        f"{base}/api/auth/login", json={"username": "erin", "password": "erins-password"}
+    )
+    assert login.status_code == 200
+    token = login.json()["token"]
+    listing = httpx.get(f"{base}/api/sequences", headers={"Authorization": f"Bearer {token}"})
+    assert listing.status_code == 200
+    assert listing.json() == {"data": [], "count": 0}
