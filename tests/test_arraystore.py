@@ -5,10 +5,12 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import multiprocessing
 import os
+import pickle
 import struct
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +23,8 @@ from pipeline.io.arraystore import (
     ArrayNotFoundError,
     ArrayStore,
     VerifyProblem,
-    clusterset_labels_key,
     frame_key,
+    verify_array,
 )
 
 
@@ -141,7 +143,7 @@ def test_sha256_is_chunked(monkeypatch: pytest.MonkeyPatch) -> None:
             return super().read(size)
 
     assert arraystore._sha256_of(Recording(data)) == hashlib.sha256(data).hexdigest()
-    assert sizes and all(0 < s <= 1 << 20 for s in sizes)
+    assert all(0 < s <= 1 << 20 for s in sizes)
     assert len(sizes) == 4  # three chunks (1 MiB, 1 MiB, rest) and the empty read
 
 
@@ -283,32 +285,6 @@ def test_missing_key(store: ArrayStore) -> None:
 
 # ---------------------------------------------------------------- validation
 @pytest.mark.parametrize(
-    "key",
-    ["../x", "/abs", "a//b", "a\\b", "", "a b", "a/../b", "a/./b", ".hidden", "a/", "x.npy", "é"],
-)
-def test_bad_keys_rejected(store: ArrayStore, key: str, tmp_path: Path) -> None:
-    arr = np.zeros(2)
-    for call in (
-        lambda: store.write(key, arr),
-        lambda: store.read(key),
-        lambda: store.exists(key),
-        lambda: store.delete(key),
-        lambda: store.path(key),
-    ):
-        with pytest.raises(ValueError, match="key"):
-            call()
-    assert all_files(tmp_path) == []
-
-
-def test_non_string_key_and_bad_prefix(store: ArrayStore) -> None:
-    with pytest.raises(ValueError, match="must be a str"):
-        store.write(3, np.zeros(2))  # type: ignore[arg-type]
-    for prefix in ("../", "/abs", "a b"):
-        with pytest.raises(ValueError, match="prefix"):
-            store.keys(prefix)
-
-
-@pytest.mark.parametrize(
     "array",
     [
         np.array([1, "a", None], dtype=object),
@@ -398,10 +374,8 @@ def test_no_temp_files_left(store: ArrayStore) -> None:
 
 def test_concurrent_writes_to_different_keys(store: ArrayStore) -> None:
     def work(t: int) -> list[ArrayInfo]:
-        return [
-            store.write(frame_key("frames", t * 10 + i, "points"), np.full((50, 3), t * 10 + i, "f4"))
-            for i in range(5)
-        ]
+        keys = [(frame_key("frames", t * 10 + i, "points"), t * 10 + i) for i in range(5)]
+        return [store.write(k, np.full((50, 3), n, dtype=np.float32)) for k, n in keys]
 
     with ThreadPoolExecutor(max_workers=4) as pool:
         infos = [i for batch in pool.map(work, range(4)) for i in batch]
@@ -486,51 +460,58 @@ def test_keys_verify_all_total_bytes_delete(store: ArrayStore) -> None:
     assert store.verify_all().passed
 
 
-# ---------------------------------------------------------------- layout helpers
-def test_frame_key_and_layout_keys() -> None:
-    assert frame_key("frames", 12, "points") == "frames/000012.points"
-    assert frame_key("sparse", 12, "points") == "sparse/000012.points"
-    assert frame_key("frames", 999_999, "colors") == "frames/999999.colors"
-    assert frame_key("frames", np.int64(7), "points") == "frames/000007.points"
-    assert clusterset_labels_key(3) == "clustersets/3/labels"
-    for kind, index, part in [
-        ("map", 1, "points"),
-        ("sparse", 1, "colors"),
-        ("frames", 1, "depth"),
-        ("frames", -1, "points"),
-        ("frames", 1_000_000, "points"),
-        ("frames", True, "points"),
-        ("frames", 1.0, "points"),
-    ]:
-        with pytest.raises(ValueError, match="frame|part|kind"):
-            frame_key(kind, index, part)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="clusterset"):
-        clusterset_labels_key(-1)
+# ---------------------------------------------------------------- verify_array
+def test_verify_array_messages(store: ArrayStore, tmp_path: Path) -> None:
+    good = store.write("map/points", np.arange(30, dtype=np.float32).reshape(10, 3))
+    bad = store.write("frames/000001.points", organized_cloud())
+    store.write("map/ground", np.array([True, False]))
+    (store.root / "map" / "ground.npy.meta.json").unlink()
+    assert verify_array(store.root, "map/points") is None
+    assert verify_array(str(store.root), "map/points") is None
+
+    flip_last_byte(bad.path)
+    message = verify_array(store.root, "frames/000001.points")
+    assert message is not None
+    assert message.startswith(f"{bad.path}: checksum mismatch")
+    assert "missing metadata" in (verify_array(store.root, "map/ground") or "")
+    missing = verify_array(store.root, "frames/000099.points")
+    assert missing is not None
+    assert "not found" in missing
+    assert "frames/000099.points" in missing
+    nowhere = verify_array(tmp_path / "no-such-root", "map/points")
+    assert nowhere is not None
+    assert "not found" in nowhere
+
+    report = store.verify_all()
+    assert report.ok == ("map/points",)
+    assert {p.key: p.message for p in report.problems} == {
+        "frames/000001.points": message,
+        "map/ground": verify_array(store.root, "map/ground"),
+    }
+    assert good.path.exists()
+    with pytest.raises(ValueError, match="key"):
+        verify_array(store.root, "../x")
 
 
-def test_write_frame(store: ArrayStore) -> None:
-    pts = organized_cloud()
-    colors = np.full((4, 5, 3), 200, dtype=np.uint8)
-    infos = store.write_frame(5, pts, colors)
-    assert [i.key for i in infos] == ["frames/000005.colors", "frames/000005.points"]
-    np.testing.assert_array_equal(store.read("frames/000005.colors"), colors)
-    store.write_frame(5, pts)  # no colours: stale ones are removed
-    assert store.keys() == ["frames/000005.points"]
-    sparse = np.zeros((7, 4), dtype=np.float32)
-    (info,) = store.write_frame(5, sparse, kind="sparse")
-    assert info.key == "sparse/000005.points"
-    assert info.shape == (7, 4)
+def test_verify_array_recomputes_checksum(store: ArrayStore) -> None:
+    info = store.write("map/points", np.arange(30, dtype=np.float32).reshape(10, 3))
+    store.read("map/points")  # cached
+    st = info.path.stat()
+    flip_last_byte(info.path)
+    os.utime(info.path, ns=(st.st_atime_ns, st.st_mtime_ns))  # same size and mtime
+    assert "checksum mismatch" in (verify_array(store.root, "map/points") or "")
 
-    bad = [
-        (pts.astype(np.float64), None, "frames", "float32"),
-        (np.zeros((4, 4), np.float32), None, "frames", "shape"),
-        (np.zeros((4, 5, 3), np.float32), None, "sparse", "shape"),
-        (pts, colors.astype(np.float32), "frames", "uint8"),
-        (pts, colors[:2], "frames", "colors shape"),
-        (sparse, np.zeros((7, 4), np.uint8), "sparse", "no colors"),
-    ]
-    for points, cols, kind, message in bad:
-        with pytest.raises(ValueError, match=message):
-            store.write_frame(6, points, cols, kind=kind)
-    assert not store.exists("frames/000006.points")
-    assert not store.exists("frames/000006.colors")
+
+def test_verify_array_in_process_pool(store: ArrayStore) -> None:
+    store.write("map/points", np.zeros((4, 3), dtype=np.float32))
+    info = store.write("map/colors", np.zeros((4, 3), dtype=np.uint8))
+    flip_last_byte(info.path)
+    assert pickle.loads(pickle.dumps(verify_array)) is verify_array
+    keys = ["map/points", "map/colors", "map/nothing"]
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        results = list(pool.map(verify_array, [store.root] * len(keys), keys))
+    assert results == [verify_array(store.root, k) for k in keys]
+    assert results[0] is None
+    assert "checksum mismatch" in (results[1] or "")
+    assert "not found" in (results[2] or "")

@@ -17,8 +17,14 @@ def test_defaults(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
         monkeypatch.delenv(f"ARBORIST_{name}", raising=False)
     settings = Settings()
     assert settings.data_dir == tmp_path / "arborist-data"
-    assert settings.resolved_database_url == f"sqlite:///{tmp_path / 'arborist-data' / 'arborist.db'}"
-    assert (settings.host, settings.port, settings.executor) == ("127.0.0.1", 8000, ExecutorKind.local)
+    assert (
+        settings.resolved_database_url == f"sqlite:///{tmp_path / 'arborist-data' / 'arborist.db'}"
+    )
+    assert (settings.host, settings.port, settings.executor) == (
+        "127.0.0.1",
+        8000,
+        ExecutorKind.local,
+    )
     assert not (tmp_path / "arborist-data").exists(), "settings must not touch the disk"
 
 

@@ -2,23 +2,10 @@
 
 An :class:`ArrayStore` manages ``.npy`` files below one root directory; in the product the
 root is ``<data_dir>/sequences/<sequence_id>/``. Every array ``<key>.npy`` has a sidecar
-``<key>.npy.meta.json`` holding its size, SHA-256, shape and dtype. Layout::
-
-    <data_dir>/
-      arborist.db               SQLite database (default)
-      secret_key                generated on first run (0600)
-      sequences/<sequence_id>/
-        frames/NNNNNN.points.npy     per-frame camera-frame points, float32, H x W x 3
-                                     organized or N x 3, NaN = no depth
-        frames/NNNNNN.colors.npy     optional uint8 colours, same leading shape
-        sparse/NNNNNN.points.npy     128-line sparsified frame, float32 N x 4 (x y z intensity)
-        map/points.npy               fused global map, float32 N x 3 (world frame)
-        map/colors.npy               optional uint8 N x 3
-        map/ground.npy               bool N, ground mask
-        clustersets/<id>/labels.npy  int32 N, cluster label per map point (-1 = noise)
-        *.npy.meta.json              sidecar: size, sha256, shape, dtype
-      exports/                      KITTI-style datasets
-      models/                       detector checkpoints
+``<key>.npy.meta.json`` holding its size, SHA-256, shape and dtype. Which keys exist, and the
+key rules every call applies, live in :mod:`pipeline.io.layout`; the errors and result records
+in :mod:`pipeline.io.records` (both re-exported here); the temporary-file, fsync and SHA-256
+helpers in :mod:`pipeline.io.atomic`.
 
 Writes go to a uniquely named temporary file in the target directory, are fsynced and then
 moved into place with :func:`os.replace`, array first, sidecar second. Reads are lazy
@@ -29,21 +16,38 @@ by file identity so repeated reads of a large map stay cheap. See ``docs/storage
 from __future__ import annotations
 
 import contextlib
-import errno
-import hashlib
 import json
 import os
-import re
-import secrets
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, BinaryIO, Literal
+from typing import Any, Literal
 
 import numpy as np
+
+from pipeline.io.atomic import CHUNK_BYTES as CHUNK_BYTES
+from pipeline.io.atomic import create_synced, ensure_dir_synced, fsync_dir, temp_paths
+from pipeline.io.atomic import sha256_of as _sha256_of
+from pipeline.io.layout import (
+    FRAME_PARTS,
+    MAP_COLORS_KEY,
+    MAP_GROUND_KEY,
+    MAP_POINTS_KEY,
+    check_frame,
+    clusterset_labels_key,
+    frame_key,
+    validate_key,
+    validate_prefix,
+)
+from pipeline.io.records import (
+    ArrayInfo,
+    ArrayIntegrityError,
+    ArrayNotFoundError,
+    VerifyProblem,
+    VerifyReport,
+)
 
 __all__ = [
     "FRAME_PARTS",
@@ -58,166 +62,18 @@ __all__ = [
     "VerifyReport",
     "clusterset_labels_key",
     "frame_key",
+    "verify_array",
 ]
 
 METADATA_FORMAT = 1
-CHUNK_BYTES = 1 << 20
 ARRAY_SUFFIX = ".npy"
 META_SUFFIX = ".npy.meta.json"
-#: Frame kinds and the parts each kind may hold (see the layout in the module docstring).
-FRAME_PARTS: dict[str, tuple[str, ...]] = {"frames": ("points", "colors"), "sparse": ("points",)}
-MAX_FRAME_INDEX = 999_999
-MAP_POINTS_KEY = "map/points"
-MAP_COLORS_KEY = "map/colors"
-MAP_GROUND_KEY = "map/ground"
-
-_PART_RE = re.compile(r"[A-Za-z0-9._-]{1,200}")
-_PREFIX_RE = re.compile(r"[A-Za-z0-9._/-]*")
 _ALLOWED_KINDS = frozenset("biufc")  # bool, signed, unsigned, float, complex
 _CACHE_MAX = 65_536
 _READ_ATTEMPTS = 5
 _Load = Literal["none", "mmap", "memory"]
 _cache: dict[tuple[str, int, int, int, int], str] = {}
 _cache_lock = threading.Lock()
-
-
-class ArrayIntegrityError(ValueError):
-    """An array file and its sidecar disagree, or one of them is missing or unreadable.
-
-    The message is ``"<path>: <problem>"``; ``key``, ``path`` and ``problem`` are attributes.
-    """
-
-    def __init__(self, key: str, path: Path, problem: str) -> None:
-        super().__init__(f"{path}: {problem}")
-        self.key, self.path, self.problem = key, path, problem
-
-
-class ArrayNotFoundError(FileNotFoundError):
-    """Neither the array nor its sidecar exists. Subclass of :class:`FileNotFoundError`."""
-
-    def __init__(self, key: str, path: Path) -> None:
-        super().__init__(errno.ENOENT, f"array {key!r} not found", str(path))
-        self.key = key
-
-
-@dataclass(frozen=True)
-class ArrayInfo:
-    """What the sidecar says about one stored array.
-
-    Attributes
-    ----------
-    key : str
-        Store key, e.g. ``"frames/000012.points"``.
-    path : Path
-        Absolute path of the ``.npy`` file.
-    size : int
-        Size of the ``.npy`` file in bytes (header included).
-    sha256 : str
-        Hex SHA-256 of the whole ``.npy`` file.
-    shape : tuple of int
-        Array shape.
-    dtype : str
-        Array-protocol type string, e.g. ``"<f4"``, ``"|u1"``, ``"|b1"``.
-    """
-
-    key: str
-    path: Path
-    size: int
-    sha256: str
-    shape: tuple[int, ...]
-    dtype: str
-
-
-@dataclass(frozen=True)
-class VerifyProblem:
-    """One key that failed :meth:`ArrayStore.verify_all`, with the error message."""
-
-    key: str
-    message: str
-
-
-@dataclass(frozen=True)
-class VerifyReport:
-    """Result of :meth:`ArrayStore.verify_all`: sorted ``ok`` keys and sorted ``problems``."""
-
-    ok: tuple[str, ...]
-    problems: tuple[VerifyProblem, ...]
-
-    @property
-    def passed(self) -> bool:
-        """True when no problem was found."""
-        return not self.problems
-
-
-def frame_key(kind: str, index: int, part: str) -> str:
-    """Key of one per-frame array, e.g. ``frame_key("frames", 12, "points")``.
-
-    Parameters
-    ----------
-    kind : {"frames", "sparse"}
-        Frame kind (directory), see :data:`FRAME_PARTS`.
-    index : int
-        Frame index, ``0 <= index <= 999999``; zero-padded to six digits.
-    part : str
-        ``"points"`` or ``"colors"`` for ``"frames"``; ``"points"`` for ``"sparse"``.
-
-    Returns
-    -------
-    key : str
-        ``"<kind>/<NNNNNN>.<part>"``, e.g. ``"frames/000012.points"``.
-    """
-    if kind not in FRAME_PARTS:
-        raise ValueError(f"unknown frame kind {kind!r}; expected one of {sorted(FRAME_PARTS)}")
-    if part not in FRAME_PARTS[kind]:
-        raise ValueError(f"unknown part {part!r} for kind {kind!r}; expected {FRAME_PARTS[kind]}")
-    if isinstance(index, bool) or not isinstance(index, int | np.integer):
-        raise ValueError(f"frame index must be an int, got {type(index).__name__}")
-    if not 0 <= int(index) <= MAX_FRAME_INDEX:
-        raise ValueError(f"frame index must be in [0, {MAX_FRAME_INDEX}], got {index}")
-    return f"{kind}/{int(index):06d}.{part}"
-
-
-def clusterset_labels_key(clusterset_id: int) -> str:
-    """Key of a cluster set's label array: ``"clustersets/<id>/labels"`` (``id >= 0``)."""
-    if isinstance(clusterset_id, bool) or not isinstance(clusterset_id, int | np.integer):
-        raise ValueError(f"clusterset id must be an int, got {type(clusterset_id).__name__}")
-    if clusterset_id < 0:
-        raise ValueError(f"clusterset id must be >= 0, got {clusterset_id}")
-    return f"clustersets/{int(clusterset_id)}/labels"
-
-
-def _validate_key(key: object) -> str:
-    if not isinstance(key, str):
-        raise ValueError(f"array key must be a str, got {type(key).__name__}")
-    if not key or len(key) > 1024:
-        raise ValueError(f"array key must have 1 to 1024 characters, got {len(key)}")
-    if "\\" in key or key.startswith("/") or ".." in key:
-        raise ValueError(f"array key {key!r} must be a relative POSIX path without '..' or '\\'")
-    for part in key.split("/"):
-        if not _PART_RE.fullmatch(part):
-            raise ValueError(
-                f"array key {key!r}: part {part!r} must be 1 to 200 characters of [A-Za-z0-9._-]"
-            )
-        if part.startswith(".") or ".npy" in part:
-            raise ValueError(f"array key {key!r}: part {part!r} starts with '.' or has '.npy'")
-    return key
-
-
-def _validate_prefix(prefix: object) -> str:
-    if not isinstance(prefix, str) or not _PREFIX_RE.fullmatch(prefix):
-        raise ValueError(f"prefix {prefix!r} must be a str of [A-Za-z0-9._/-]")
-    if prefix.startswith("/") or ".." in prefix:
-        raise ValueError(f"prefix {prefix!r} must be relative and must not contain '..'")
-    return prefix
-
-
-def _sha256_of(f: BinaryIO) -> str:
-    """SHA-256 of an open binary file from its start, read in 1 MiB chunks."""
-    f.seek(0)
-    h = hashlib.sha256()
-    for chunk in iter(lambda: f.read(CHUNK_BYTES), b""):
-        h.update(chunk)
-    return h.hexdigest()
 
 
 def _cache_id(path: Path, st: os.stat_result) -> tuple[str, int, int, int, int]:
@@ -235,16 +91,6 @@ def _check_size(key: str, path: Path, expected: int, found: int) -> None:
     if found != expected:
         what = "truncated" if found < expected else "size mismatch"
         raise ArrayIntegrityError(key, path, f"{what}: expected {expected} bytes, found {found}")
-
-
-def _fsync_dir(path: Path) -> None:
-    if os.name != "posix":
-        return
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class ArrayStore:
@@ -272,7 +118,7 @@ class ArrayStore:
 
     def path(self, key: str) -> Path:
         """Absolute path of the ``.npy`` file for ``key`` (whether or not it exists)."""
-        return self.root / (_validate_key(key) + ARRAY_SUFFIX)
+        return self.root / (validate_key(key) + ARRAY_SUFFIX)
 
     def _meta_path(self, key: str) -> Path:
         return self.root / (key + META_SUFFIX)
@@ -301,16 +147,11 @@ class ArrayStore:
                 f"array for {key!r} has dtype {array.dtype}; only bool and numeric are allowed"
             )
         arr = array if array.flags.c_contiguous else np.copy(array, order="C")
-        self._ensure_dir(path.parent)
+        ensure_dir_synced(path.parent)
         meta_path = self._meta_path(key)
-        token = f"{os.getpid()}.{secrets.token_hex(6)}.tmp"
-        tmp_arr = path.with_name(f".{path.name}.{token}")
-        tmp_meta = meta_path.with_name(f".{meta_path.name}.{token}")
-        try:
-            with open(tmp_arr, "xb") as f:
+        with temp_paths(path, meta_path) as (tmp_arr, tmp_meta):
+            with create_synced(tmp_arr) as f:
                 np.save(f, arr, allow_pickle=False)
-                f.flush()
-                os.fsync(f.fileno())
             with open(tmp_arr, "rb") as f:
                 sha, st = _sha256_of(f), os.fstat(f.fileno())
             meta = {
@@ -321,18 +162,13 @@ class ArrayStore:
                 "dtype": arr.dtype.str,
                 "written_at": datetime.now(UTC).isoformat(),
             }
-            with open(tmp_meta, "x", encoding="utf-8") as f:
-                json.dump(meta, f)
-                f.flush()
-                os.fsync(f.fileno())
+            with create_synced(tmp_meta) as f:
+                f.write(json.dumps(meta).encode("utf-8"))
             # Array first, sidecar second: a crash in between pairs the new array with the
             # old sidecar (or none), which read() reports as a mismatch.
             os.replace(tmp_arr, path)
             os.replace(tmp_meta, meta_path)
-        finally:
-            for tmp in (tmp_arr, tmp_meta):
-                pass
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
         final = os.stat(path)
         if final.st_ino == st.st_ino:
             _cache_put(_cache_id(path, final), sha)
@@ -365,40 +201,15 @@ class ArrayStore:
             Colours (if given) first, then points; points are written last so that
             ``exists(frame_key(kind, index, "points"))`` implies a complete frame.
         """
-        points_key = frame_key(kind, index, "points")
-        if not isinstance(points, np.ndarray) or points.dtype != np.float32:
-            raise ValueError(f"{points_key}: points must be a float32 ndarray")
-        want = (4,) if kind == "sparse" else (3,)
-        ok_ndim = points.ndim == 2 or (kind == "frames" and points.ndim == 3)
-        if not ok_ndim or points.shape[-1:] != want:
-            layout = "(N, 4)" if kind == "sparse" else "(H, W, 3) or (N, 3)"
-            raise ValueError(f"{points_key}: points must have shape {layout}, got {points.shape}")
+        points_key, colors_key = check_frame(kind, index, points, colors)
         infos: list[ArrayInfo] = []
-        if kind == "frames":
-            colors_key = frame_key(kind, index, "colors")
+        if colors_key is not None:
             if colors is None:
                 self.delete(colors_key, missing_ok=True)
             else:
-                if not isinstance(colors, np.ndarray) or colors.dtype != np.uint8:
-                    raise ValueError(f"{colors_key}: colors must be a uint8 ndarray")
-                if colors.shape != points.shape:
-                    raise ValueError(
-                        f"{colors_key}: colors shape {colors.shape} != points {points.shape}"
-                    )
                 infos.append(self.write(colors_key, colors))
-        elif colors is not None:
-            raise ValueError(f"{points_key}: kind 'sparse' has no colors")
         infos.append(self.write(points_key, points))
         return tuple(infos)
-
-    def _ensure_dir(self, directory: Path) -> None:
-        """Create ``directory`` and its missing parents, fsyncing each changed parent."""
-        if directory.is_dir():
-            return
-        self._ensure_dir(directory.parent)
-        with contextlib.suppress(FileExistsError):
-            directory.mkdir()
-        _fsync_dir(directory.parent)
 
     # ------------------------------------------------------------------ reading
     def read(self, key: str, *, mmap: bool = True) -> np.ndarray:
@@ -440,7 +251,7 @@ class ArrayStore:
 
     def exists(self, key: str) -> bool:
         """True when the sidecar of ``key`` exists (as listed by :meth:`keys`); no verification."""
-        return self._meta_path(_validate_key(key)).is_file()
+        return self._meta_path(validate_key(key)).is_file()
 
     def delete(self, key: str, *, missing_ok: bool = False) -> None:
         """Remove the array and its sidecar (sidecar first).
@@ -454,7 +265,7 @@ class ArrayStore:
                 p.unlink()
                 removed = True
         if removed:
-            _fsync_dir(path.parent)
+            fsync_dir(path.parent)
         elif not missing_ok:
             raise ArrayNotFoundError(key, path)
 
@@ -470,12 +281,11 @@ class ArrayStore:
         ok: list[str] = []
         problems: list[VerifyProblem] = []
         for key in sorted({k for k, _ in self._scan(prefix)}):
-            try:
-                self.verify(key)
-            except (ArrayIntegrityError, OSError) as exc:
-                problems.append(VerifyProblem(key, str(exc)))
-            else:
+            message = _verify_message(self, key)
+            if message is None:
                 ok.append(key)
+            else:
+                problems.append(VerifyProblem(key, message))
         return VerifyReport(tuple(ok), tuple(problems))
 
     def total_bytes(self, prefix: str = "") -> int:
@@ -489,7 +299,7 @@ class ArrayStore:
     # ------------------------------------------------------------------ internals
     def _scan(self, prefix: str) -> Iterator[tuple[str, str]]:
         """Yield ``(key, suffix)`` for array and sidecar files whose key starts with prefix."""
-        base = self.root / _validate_prefix(prefix).rpartition("/")[0]
+        base = self.root / validate_prefix(prefix).rpartition("/")[0]
         for dirpath, dirnames, filenames in os.walk(base):
             dirnames[:] = [d for d in dirnames if not d.startswith(".")]
             rel_dir = Path(dirpath).relative_to(self.root).as_posix()
@@ -603,3 +413,33 @@ class ArrayStore:
             return meta, np.memmap(
                 f, dtype=dtype, mode="r", shape=shape, order=order, offset=offset
             )
+
+
+def _verify_message(store: ArrayStore, key: str) -> str | None:
+    """None when ``store.verify(key)`` passes, else the error message (integrity or OS)."""
+    try:
+        store.verify(key)
+    except (ArrayIntegrityError, OSError) as exc:
+        return str(exc)
+    return None
+
+
+def verify_array(root: str | Path, key: str) -> str | None:
+    """Fully verify one array (SHA-256 recomputed, cache ignored); picklable for process pools.
+
+    Parameters
+    ----------
+    root : str or Path
+        Store root, as for :class:`ArrayStore`.
+    key : str
+        Array key.
+
+    Returns
+    -------
+    problem : str or None
+        None when the array verifies; otherwise the message :meth:`ArrayStore.verify_all`
+        would report for it (integrity problems, a missing array or sidecar, other
+        ``OSError``). A bad key or a ``root`` that is not a directory still raises
+        ``ValueError``.
+    """
+    return _verify_message(ArrayStore(root), key)
