@@ -1,0 +1,553 @@
+// The dashboard: who is signed in, sequences, jobs with live progress, and the launch form.
+//
+// All data goes into the DOM through textContent / attributes (never innerHTML), so names,
+// messages and error texts from the server are always shown literally.
+
+import { api } from "./api.js";
+
+const POLL_MS = 1500;
+const SEQUENCES_MAX_AGE_MS = 15000;
+const ACTIVE = new Set(["queued", "running"]);
+const ROLE_RANK = { viewer: 0, annotator: 1, lead: 2, admin: 3 };
+
+const $ = (id) => document.getElementById(id);
+
+const state = {
+  user: null,
+  canLead: false,
+  kinds: new Map(), // name -> kind
+  sequences: new Map(), // id -> sequence
+  rows: new Map(), // job id -> row refs
+  jobSignature: null,
+  sequencesLoadedAt: 0,
+  pollTimer: null,
+  polling: false,
+  pollAgain: false,
+  stopped: false,
+};
+
+// --- small DOM helpers ---------------------------------------------------------------------------
+
+function el(tag, props = {}, children = []) {
+  const node = document.createElement(tag);
+  const { className, text, attrs, dataset } = props;
+  if (className) node.className = className;
+  if (text !== undefined && text !== null) node.textContent = String(text);
+  if (attrs) for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, String(v));
+  if (dataset) for (const [k, v] of Object.entries(dataset)) node.dataset[k] = String(v);
+  for (const child of children) if (child) node.append(child);
+  return node;
+}
+
+function setText(node, text) {
+  const value = text === null || text === undefined ? "" : String(text);
+  if (node.textContent !== value) node.textContent = value;
+}
+
+function showMessage(node, message) {
+  setText(node, message || "");
+  node.hidden = !message;
+}
+
+function parseDate(value) {
+  if (!value) return null;
+  const text = /(?:[zZ]|[+-]\d\d:?\d\d)$/.test(value) ? value : `${value}Z`;
+  const date = new Date(text);
+  return Number.isNaN(date.getTime()) ? null : date;
+}
+
+const timeFormat = new Intl.DateTimeFormat(undefined, { hour: "2-digit", minute: "2-digit", second: "2-digit" });
+const dateTimeFormat = new Intl.DateTimeFormat(undefined, {
+  month: "short", day: "numeric", hour: "2-digit", minute: "2-digit",
+});
+const yearDateTimeFormat = new Intl.DateTimeFormat(undefined, { dateStyle: "medium", timeStyle: "short" });
+
+function formatWhen(date) {
+  const now = new Date();
+  if (date.toDateString() === now.toDateString()) return timeFormat.format(date);
+  if (date.getFullYear() === now.getFullYear()) return dateTimeFormat.format(date);
+  return yearDateTimeFormat.format(date);
+}
+
+function formatDuration(seconds) {
+  if (!Number.isFinite(seconds) || seconds < 0) return "";
+  if (seconds < 10) return `${seconds.toFixed(1)} s`;
+  if (seconds < 120) return `${Math.round(seconds)} s`;
+  const minutes = Math.floor(seconds / 60);
+  if (minutes < 120) return `${minutes} min ${Math.round(seconds % 60)} s`;
+  return `${Math.floor(minutes / 60)} h ${minutes % 60} min`;
+}
+
+function updateTime(node, value) {
+  const date = parseDate(value);
+  if (!date) {
+    setText(node, "—");
+    node.removeAttribute("datetime");
+    return;
+  }
+  const iso = date.toISOString();
+  if (node.getAttribute("datetime") !== iso) {
+    node.setAttribute("datetime", iso);
+    node.title = date.toLocaleString();
+  }
+  setText(node, formatWhen(date));
+}
+
+// --- header and status ---------------------------------------------------------------------------
+
+function setLive(mode, detail = "") {
+  const node = $("live-status");
+  node.dataset.state = mode;
+  const labels = {
+    connecting: "Connecting…",
+    live: "Live",
+    paused: "Paused (tab hidden)",
+    error: "Reconnecting…",
+  };
+  setText(node, labels[mode] || mode);
+  node.title = detail;
+}
+
+function showUser(user) {
+  setText($("user-name"), user.username);
+  const role = $("user-role");
+  setText(role, user.role);
+  role.dataset.role = user.role;
+  $("user-box").hidden = false;
+}
+
+async function logout() {
+  state.stopped = true;
+  clearTimeout(state.pollTimer);
+  const button = $("logout");
+  button.disabled = true;
+  setText(button, "Logging out…");
+  try {
+    await api("/api/auth/logout", { method: "POST", redirectOn401: false });
+  } catch {
+    // Already signed out or unreachable: the login page is the right place either way.
+  }
+  window.location.replace("/login");
+}
+
+// --- sequences -----------------------------------------------------------------------------------
+
+function sequenceLabel(id) {
+  const sequence = state.sequences.get(id);
+  return sequence ? sequence.name : `#${id}`;
+}
+
+function renderSequences(list) {
+  const tbody = $("sequences-table").tBodies[0];
+  const rows = list.map((s) => {
+    const nameCell = el("td", { className: "cell-name" }, [
+      el("span", { className: "seq-name", text: s.name }),
+      s.description ? el("span", { className: "sub", text: s.description }) : null,
+    ]);
+    if (s.source) nameCell.title = `Source: ${s.source}`;
+    const review = s.review_complete
+      ? el("span", { className: "badge badge-succeeded", text: "Reviewed" })
+      : el("span", { className: "badge badge-neutral", text: "Pending" });
+    const created = el("time");
+    updateTime(created, s.created_at);
+    return el("tr", { dataset: { sequenceId: s.id, status: s.status } }, [
+      nameCell,
+      el("td", { className: "num", text: Number(s.frame_count).toLocaleString() }),
+      el("td", {}, [el("span", { className: `badge badge-seq-${s.status}`, text: s.status })]),
+      el("td", {}, [review]),
+      el("td", {}, [created]),
+    ]);
+  });
+  tbody.replaceChildren(...rows);
+  $("sequences-table").hidden = list.length === 0;
+  $("sequences-empty").hidden = list.length !== 0;
+  setText($("stat-sequences"), list.length);
+  renderSequenceOptions(list);
+}
+
+function renderSequenceOptions(list) {
+  const select = $("launch-sequence");
+  const current = select.value;
+  const options = [new Option("— none —", "")];
+  for (const s of list) options.push(new Option(`${s.name} (#${s.id})`, String(s.id)));
+  select.replaceChildren(...options);
+  if ([...select.options].some((o) => o.value === current)) select.value = current;
+}
+
+async function loadSequences() {
+  state.sequencesLoadedAt = Date.now();
+  try {
+    const page = await api("/api/sequences");
+    const list = page.data || [];
+    state.sequences = new Map(list.map((s) => [s.id, s]));
+    renderSequences(list);
+    showMessage($("sequences-error"), "");
+  } catch (err) {
+    if (err.status === 401) return;
+    showMessage($("sequences-error"), `Could not load sequences: ${err.detail || err.message}`);
+  }
+}
+
+// --- jobs ----------------------------------------------------------------------------------------
+
+function buildJobRow(job) {
+  const refs = {};
+  refs.tr = el("tr", { dataset: { jobId: job.id } });
+
+  refs.kind = el("span", { className: "kind" });
+  refs.sequence = el("span", { className: "sub" });
+  refs.badge = el("span", { className: "badge" });
+  refs.flag = el("span", { className: "sub", text: "cancel requested" });
+  refs.fill = el("div", { className: "progress-fill" });
+  refs.bar = el("div", {
+    className: "progress",
+    attrs: {
+      role: "progressbar",
+      "aria-valuemin": 0,
+      "aria-valuemax": 100,
+      "aria-label": `Progress of job ${job.id}`,
+    },
+  }, [refs.fill]);
+  refs.percent = el("span", { className: "progress-text" });
+  refs.message = el("span", { className: "message" });
+  refs.errorText = el("pre", { className: "error-text" });
+  refs.details = el("details", { className: "job-error" }, [
+    el("summary", { text: "Error details" }),
+    refs.errorText,
+  ]);
+  refs.attempts = el("td", { className: "num" });
+  refs.created = el("time");
+  refs.duration = el("span", { className: "sub" });
+  refs.actions = el("td", { className: "cell-actions" });
+
+  refs.tr.append(
+    el("td", { className: "job-id", text: `#${job.id}` }),
+    el("td", {}, [refs.kind, refs.sequence]),
+    el("td", {}, [refs.badge, refs.flag]),
+    el("td", { className: "col-progress" }, [el("div", { className: "progress-wrap" }, [refs.bar, refs.percent])]),
+    el("td", { className: "cell-message" }, [refs.message, refs.details]),
+    refs.attempts,
+    el("td", {}, [refs.created, refs.duration]),
+    refs.actions,
+  );
+  return refs;
+}
+
+function jobDuration(job) {
+  const started = parseDate(job.started_at);
+  if (!started) return "";
+  const finished = parseDate(job.finished_at);
+  if (!finished && job.status !== "running") return "";
+  const seconds = ((finished || new Date()).getTime() - started.getTime()) / 1000;
+  const text = formatDuration(Math.max(0, seconds));
+  if (!text) return "";
+  return finished ? `took ${text}` : `running ${text}`;
+}
+
+function updateJobRow(refs, job) {
+  const { tr } = refs;
+  if (tr.dataset.status !== job.status) tr.dataset.status = job.status;
+
+  setText(refs.kind, job.kind);
+  setText(refs.sequence, job.sequence_id ? `sequence ${sequenceLabel(job.sequence_id)}` : "");
+  refs.sequence.hidden = !job.sequence_id;
+
+  setText(refs.badge, job.status);
+  refs.badge.className = `badge badge-${job.status}`;
+  refs.flag.hidden = !(job.cancel_requested && ACTIVE.has(job.status));
+
+  const pct = Math.round(Math.min(Math.max(Number(job.progress) || 0, 0), 1) * 100);
+  if (refs.bar.getAttribute("aria-valuenow") !== String(pct)) {
+    refs.bar.setAttribute("aria-valuenow", String(pct));
+    refs.bar.setAttribute("aria-valuetext", `${pct} percent, ${job.status}`);
+    refs.fill.style.width = `${pct}%`;
+  }
+  refs.bar.dataset.status = job.status;
+  setText(refs.percent, `${pct} %`);
+
+  setText(refs.message, job.message || (job.status === "queued" ? "waiting for a worker" : ""));
+  const error = job.error || "";
+  setText(refs.errorText, error);
+  refs.details.hidden = !error;
+
+  setText(refs.attempts, `${job.attempts} / ${job.max_attempts}`);
+  updateTime(refs.created, job.created_at);
+  setText(refs.duration, jobDuration(job));
+  refs.duration.hidden = !refs.duration.textContent;
+
+  updateJobActions(refs, job);
+}
+
+function updateJobActions(refs, job) {
+  const cancellable = state.canLead && ACTIVE.has(job.status) && !job.cancel_requested;
+  let button = refs.actions.querySelector("button[data-action=cancel]");
+  if (cancellable && !button) {
+    button = el("button", {
+      className: "button button-danger button-small",
+      text: "Cancel",
+      attrs: { type: "button", "aria-label": `Cancel job ${job.id}` },
+      dataset: { action: "cancel" },
+    });
+    button.addEventListener("click", () => cancelJob(job.id, button));
+    refs.actions.append(button);
+  } else if (!cancellable && button) {
+    button.remove();
+  }
+}
+
+async function cancelJob(id, button) {
+  button.disabled = true;
+  setText(button, "Cancelling…");
+  try {
+    await api(`/api/jobs/${encodeURIComponent(id)}/cancel`, { method: "POST" });
+    showMessage($("job-action-error"), "");
+  } catch (err) {
+    if (err.status === 401) return;
+    showMessage($("job-action-error"), `Could not cancel job #${id}: ${err.detail || err.message}`);
+    button.disabled = false;
+    setText(button, "Cancel");
+  }
+  pollNow();
+}
+
+function renderJobs(jobs) {
+  const tbody = $("jobs-table").tBodies[0];
+  const sorted = [...jobs].sort((a, b) => b.id - a.id);
+  const seen = new Set();
+
+  sorted.forEach((job, index) => {
+    seen.add(job.id);
+    let refs = state.rows.get(job.id);
+    if (!refs) {
+      refs = buildJobRow(job);
+      state.rows.set(job.id, refs);
+    }
+    updateJobRow(refs, job);
+    // Move rows only when the order really changed, so focus and open <details> survive.
+    const at = tbody.children[index];
+    if (at !== refs.tr) tbody.insertBefore(refs.tr, at || null);
+  });
+  for (const [id, refs] of state.rows) {
+    if (!seen.has(id)) {
+      refs.tr.remove();
+      state.rows.delete(id);
+    }
+  }
+
+  $("jobs-table").hidden = sorted.length === 0;
+  $("jobs-empty").hidden = sorted.length !== 0;
+  const count = (s) => sorted.filter((j) => j.status === s).length;
+  setText($("stat-running"), count("running"));
+  setText($("stat-queued"), count("queued"));
+  setText($("stat-failed"), count("failed"));
+
+  // New jobs or status changes often mean sequences changed too (ingest, verify, ...).
+  const signature = sorted.map((j) => `${j.id}:${j.status}`).join(",");
+  const changed = state.jobSignature !== null && signature !== state.jobSignature;
+  state.jobSignature = signature;
+  if (changed || Date.now() - state.sequencesLoadedAt > SEQUENCES_MAX_AGE_MS) loadSequences();
+}
+
+async function pollJobs() {
+  if (state.polling) {
+    state.pollAgain = true; // refresh right after the request in flight
+    return;
+  }
+  state.polling = true;
+  clearTimeout(state.pollTimer);
+  try {
+    const page = await api("/api/jobs?limit=50");
+    renderJobs(page.data || []);
+    showMessage($("jobs-error"), "");
+    setLive(document.hidden ? "paused" : "live");
+  } catch (err) {
+    if (err.status === 401) state.stopped = true; // api() is taking us to the login page
+    if (state.stopped) return;
+    setLive("error", err.detail || err.message);
+    showMessage($("jobs-error"), `Could not refresh jobs: ${err.detail || err.message}`);
+  } finally {
+    state.polling = false;
+    const again = state.pollAgain && !document.hidden;
+    state.pollAgain = false;
+    if (again && !state.stopped) pollJobs();
+    else schedulePoll();
+  }
+}
+
+function schedulePoll() {
+  clearTimeout(state.pollTimer);
+  if (state.stopped) return;
+  if (document.hidden) {
+    setLive("paused");
+    return;
+  }
+  state.pollTimer = setTimeout(pollJobs, POLL_MS);
+}
+
+function pollNow() {
+  clearTimeout(state.pollTimer);
+  pollJobs();
+}
+
+// --- launch form ---------------------------------------------------------------------------------
+
+function schemaProperties(kind) {
+  const schema = (kind && kind.params_schema) || {};
+  const required = new Set(schema.required || []);
+  return Object.entries(schema.properties || {}).map(([name, prop]) => ({
+    name,
+    type: prop.type || (prop.anyOf ? prop.anyOf.map((p) => p.type).filter(Boolean).join(" or ") : ""),
+    required: required.has(name),
+    description: prop.description || "",
+  }));
+}
+
+function describeKind() {
+  const kind = state.kinds.get($("launch-kind").value);
+  setText($("launch-kind-help"), kind ? kind.description || "" : "");
+  const props = schemaProperties(kind);
+  const help = props.length
+    ? `Parameters: ${props
+        .map((p) => `${p.name}${p.type ? ` (${p.type}${p.required ? ", required" : ""})` : p.required ? " (required)" : ""}${p.description ? ` – ${p.description}` : ""}`)
+        .join("; ")}`
+    : "This kind takes no parameters.";
+  setText($("launch-params-help"), kind ? help : "");
+}
+
+function readParams() {
+  const text = $("launch-params").value.trim() || "{}";
+  let value;
+  try {
+    value = JSON.parse(text);
+  } catch (err) {
+    throw new Error(`Parameters are not valid JSON: ${err.message}`);
+  }
+  if (value === null || typeof value !== "object" || Array.isArray(value)) {
+    throw new Error("Parameters must be a JSON object, for example {}.");
+  }
+  return value;
+}
+
+// Picking a sequence fills in `sequence_id` when the kind takes one and the JSON is an object.
+function syncSequenceParam() {
+  const kind = state.kinds.get($("launch-kind").value);
+  if (!schemaProperties(kind).some((p) => p.name === "sequence_id")) return;
+  let params;
+  try {
+    params = readParams();
+  } catch {
+    return;
+  }
+  const chosen = $("launch-sequence").value;
+  if (chosen) params.sequence_id = Number(chosen);
+  else delete params.sequence_id;
+  $("launch-params").value = JSON.stringify(params);
+}
+
+async function loadKinds() {
+  try {
+    const page = await api("/api/jobs/kinds");
+    const kinds = (page.data || []).filter(
+      (k) => (ROLE_RANK[state.user.role] ?? -1) >= (ROLE_RANK[k.required_role] ?? 0),
+    );
+    state.kinds = new Map(kinds.map((k) => [k.name, k]));
+    const select = $("launch-kind");
+    select.replaceChildren(...kinds.map((k) => new Option(k.name, k.name)));
+    $("launch-submit").disabled = kinds.length === 0;
+    if (!kinds.length) showMessage($("launch-error"), "No job kinds are available to your role.");
+    describeKind();
+  } catch (err) {
+    if (err.status === 401) return;
+    showMessage($("launch-error"), `Could not load job kinds: ${err.detail || err.message}`);
+  }
+}
+
+async function launchJob(event) {
+  event.preventDefault();
+  const submit = $("launch-submit");
+  if (submit.disabled) return;
+  showMessage($("launch-error"), "");
+  showMessage($("launch-ok"), "");
+  let params;
+  try {
+    params = readParams();
+  } catch (err) {
+    showMessage($("launch-error"), err.message);
+    $("launch-params").focus();
+    return;
+  }
+  const kind = $("launch-kind").value;
+  if (!kind) {
+    showMessage($("launch-error"), "Choose a job kind.");
+    return;
+  }
+  const sequence = $("launch-sequence").value;
+  const body = { kind, params, sequence_id: sequence ? Number(sequence) : null };
+
+  submit.disabled = true;
+  setText(submit, "Launching…");
+  try {
+    const job = await api("/api/jobs", { method: "POST", body });
+    showMessage($("launch-ok"), `Job #${job.id} (${job.kind}) queued.`);
+    pollNow();
+  } catch (err) {
+    if (err.status !== 401) showMessage($("launch-error"), err.detail || err.message);
+  } finally {
+    submit.disabled = false;
+    setText(submit, "Launch");
+  }
+}
+
+function setUpLaunchForm() {
+  const form = $("launch-form");
+  form.hidden = false;
+  form.addEventListener("submit", launchJob);
+  $("launch-kind").addEventListener("change", () => {
+    describeKind();
+    syncSequenceParam();
+  });
+  $("launch-sequence").addEventListener("change", syncSequenceParam);
+  // Ctrl/Cmd+Enter in the JSON box submits (plain Enter adds a line).
+  $("launch-params").addEventListener("keydown", (event) => {
+    if (event.key === "Enter" && (event.ctrlKey || event.metaKey)) form.requestSubmit();
+  });
+  loadKinds();
+}
+
+// --- start ---------------------------------------------------------------------------------------
+
+async function start() {
+  let user;
+  try {
+    user = await api("/api/auth/me");
+  } catch (err) {
+    if (err.status === 401) return;
+    showMessage($("page-error"), `Could not reach Arborist: ${err.detail || err.message}. Retrying…`);
+    setLive("error", err.detail || err.message);
+    setTimeout(start, 3000);
+    return;
+  }
+  showMessage($("page-error"), "");
+  state.user = user;
+  state.canLead = (ROLE_RANK[user.role] ?? -1) >= ROLE_RANK.lead;
+  document.body.dataset.role = user.role;
+  showUser(user);
+
+  $("logout").addEventListener("click", logout);
+  $("sequences-refresh").addEventListener("click", loadSequences);
+  document.addEventListener("visibilitychange", () => {
+    if (document.hidden) {
+      clearTimeout(state.pollTimer);
+      setLive("paused");
+    } else {
+      pollNow();
+      if (Date.now() - state.sequencesLoadedAt > SEQUENCES_MAX_AGE_MS) loadSequences();
+    }
+  });
+
+  if (state.canLead) setUpLaunchForm();
+  await loadSequences();
+  pollJobs();
+}
+
+start();
