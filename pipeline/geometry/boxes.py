@@ -96,7 +96,8 @@ class Box3D:
             raise ValueError("transform tilts the z axis; the box would not stay upright")
         centre = apply(t, self.center[None])[0]
         yaw = self.yaw + math.atan2(t[1, 0], t[0, 0])
-        return Box3D(*(float(v) for v in centre), self.dx, self.dy, self.dz, _wrap(yaw))
+        x, y, z = (float(v) for v in centre)
+        return Box3D(x, y, z, self.dx, self.dy, self.dz, _wrap(yaw))
 
 
 def _wrap(angle: float) -> float:
@@ -114,7 +115,8 @@ def axis_aligned_from_points(points: npt.ArrayLike) -> Box3D:
         raise ValueError("cannot fit a box to zero finite points")
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre, size = (lo + hi) / 2, hi - lo
-    return Box3D(*(float(v) for v in centre), *(float(v) for v in size), 0.0)
+    (x, y, z), (dx, dy, dz) = (float(v) for v in centre), (float(v) for v in size)
+    return Box3D(x, y, z, dx, dy, dz, 0.0)
 
 
 @dataclass(frozen=True)
