@@ -76,7 +76,7 @@ def test_foreign_keys_are_enforced(tmp_path: Path) -> None:
     with engine.begin() as conn, pytest.raises(Exception, match="FOREIGN KEY"):
         conn.execute(
             text(
-                "INSERT INTO frame (sequence_id, \"index\", timestamp_s, pose, point_count, "
+                'INSERT INTO frame (sequence_id, "index", timestamp_s, pose, point_count, '
                 "has_image) VALUES (999, 0, 0.0, '[]', 0, 0)"
             )
         )
