@@ -55,6 +55,11 @@ class Settings(BaseSettings):
     cookie_secure: bool = Field(
         default=False, description="Mark the session cookie Secure (HTTPS)."
     )
+    import_roots: list[Path] = Field(
+        default_factory=list,
+        description="Folders the API may ingest from (the CLI may ingest from anywhere); "
+        "default: <data_dir>/incoming.",
+    )
     secret_key: str | None = Field(
         default=None, description="Overrides the key stored in <data_dir>/secret_key.", repr=False
     )
@@ -74,6 +79,12 @@ class Settings(BaseSettings):
     @property
     def sequences_dir(self) -> Path:
         return self.data_dir / "sequences"
+
+    @property
+    def allowed_import_roots(self) -> list[Path]:
+        """Resolved folders that API-launched ingests may read from."""
+        roots = self.import_roots or [self.data_dir / "incoming"]
+        return [Path(r).expanduser().resolve() for r in roots]
 
     @property
     def exports_dir(self) -> Path:

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from app import __version__
-from app.cli import db_cmd, jobs_cmd, user_cmd
+from app.cli import db_cmd, ingest_cmd, jobs_cmd, user_cmd
 from app.cli.common import fail, open_runtime
 
 app = typer.Typer(
@@ -22,6 +22,7 @@ app = typer.Typer(
 app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
+app.command("ingest")(ingest_cmd.ingest)
 
 
 def _version(value: bool) -> None:

@@ -14,6 +14,15 @@ class VerifyStorageParams(BaseModel):
     sequence_id: int = Field(ge=1, description="Sequence whose stored arrays are checked.")
 
 
+class IngestParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    path: str = Field(min_length=1, max_length=4096, description="Recording file or folder.")
+    name: str = Field(min_length=1, max_length=128, description="Name of the new sequence.")
+    format: str = Field(default="auto", max_length=32, description="Recording format or auto.")
+    description: str = Field(default="", max_length=4000)
+
+
 def register_builtin() -> None:
     """Register every built-in kind (idempotent)."""
     register(
@@ -23,5 +32,14 @@ def register_builtin() -> None:
             handler="app.jobs.handlers.storage:verify_sequence_storage",
             required_role=Role.lead,
             description="Check sizes and checksums of every array stored for a sequence.",
+        )
+    )
+    register(
+        JobKind(
+            name="sequence.ingest",
+            params_model=IngestParams,
+            handler="app.jobs.handlers.ingest:ingest_recording",
+            required_role=Role.lead,
+            description="Ingest a recording (from an import folder) as a new sequence.",
         )
     )

@@ -16,6 +16,9 @@ Layout::
         map/colors.npy               optional uint8 N x 3
         map/ground.npy               bool N, ground mask
         clustersets/<id>/labels.npy  int32 N, cluster label per map point (-1 = noise)
+        trajectory/poses.npy         float64 N x 4 x 4, camera-to-world pose per frame
+        trajectory/timestamps.npy    float64 N, seconds
+        ground_truth/                copies of a simulated sequence's trees.csv, poses_true.txt
         *.npy.meta.json              sidecar: size, sha256, shape, dtype
       exports/                      KITTI-style datasets
       models/                       detector checkpoints
@@ -39,6 +42,8 @@ __all__ = [
     "MAP_GROUND_KEY",
     "MAP_POINTS_KEY",
     "MAX_FRAME_INDEX",
+    "POSES_KEY",
+    "TIMESTAMPS_KEY",
     "check_frame",
     "clusterset_labels_key",
     "frame_key",
@@ -54,6 +59,8 @@ MAX_FRAME_INDEX = 999_999
 MAP_POINTS_KEY = "map/points"
 MAP_COLORS_KEY = "map/colors"
 MAP_GROUND_KEY = "map/ground"
+POSES_KEY = "trajectory/poses"
+TIMESTAMPS_KEY = "trajectory/timestamps"
 
 _PART_RE = re.compile(r"[A-Za-z0-9._-]{1,200}")
 _PREFIX_RE = re.compile(r"[A-Za-z0-9._/-]*")

@@ -5,10 +5,12 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query, status
+from pydantic import BaseModel, Field
 
 from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
-from app.models import FramePublic, SequenceCreate, SequencePublic, SequenceUpdate
+from app.models import FramePublic, JobPublic, Role, SequenceCreate, SequencePublic, SequenceUpdate
+from app.services import ingest as ingest_service
 from app.services import sequences as sequence_service
 
 router = APIRouter(prefix="/api/sequences", tags=["sequences"])
@@ -34,6 +36,31 @@ def create_sequence(
         session, data=body, data_dir=runtime.settings.data_dir, actor_id=lead.id
     )
     return SequencePublic.model_validate(sequence)
+
+
+class IngestRequest(BaseModel):
+    path: str = Field(min_length=1, max_length=4096, description="Inside an import folder.")
+    name: str = Field(min_length=1, max_length=128)
+    format: str = Field(default="auto", max_length=32)
+    description: str = Field(default="", max_length=4000)
+
+
+@router.post("/ingest", status_code=status.HTTP_202_ACCEPTED)
+def ingest_sequence(
+    body: IngestRequest, lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+) -> JobPublic:
+    """Check the recording's structure now (4xx on error), then ingest it in a job."""
+    job = ingest_service.enqueue_ingest(
+        session,
+        path=body.path,
+        name=body.name,
+        fmt=body.format,
+        description=body.description,
+        allowed_roots=runtime.settings.allowed_import_roots,
+        actor_id=lead.id,
+        actor_role=Role(lead.role),
+    )
+    return JobPublic.model_validate(job)
 
 
 @router.get("/{sequence_id}")

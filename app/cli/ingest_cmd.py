@@ -1,0 +1,58 @@
+"""``arborist ingest``: bring a recording in as a new sequence, with a progress bar."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from tqdm import tqdm
+
+from app.cli.common import fail, open_runtime
+from app.db.engine import session_scope
+from app.jobs.executors import make_executor
+from app.services import ingest as ingest_service
+from app.services.errors import DomainError
+
+
+def ingest(
+    path: Annotated[Path, typer.Argument(help="Recording folder or file.")],
+    name: Annotated[str, typer.Option("--name", help="Name of the new sequence.")],
+    fmt: Annotated[str, typer.Option("--format", help="Recording format, or auto.")] = "auto",
+    description: Annotated[str, typer.Option(help="Free text shown in the dashboard.")] = "",
+) -> None:
+    """Ingest a recording as a new sequence (all or nothing)."""
+    runtime = open_runtime()
+    executor = make_executor(runtime.settings)
+    bar = tqdm(total=0, unit="frame", desc=name, disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        with session_scope(runtime.engine) as session:
+            sequence = ingest_service.ingest_sequence(
+                session,
+                sequences_dir=runtime.settings.sequences_dir,
+                data_dir=runtime.settings.data_dir,
+                path=path,
+                name=name,
+                fmt=fmt,
+                description=description,
+                actor_id=None,
+                executor=executor,
+                on_progress=progress,
+            )
+    except DomainError as exc:
+        bar.close()
+        fail(exc.detail)
+    finally:
+        bar.close()
+        executor.close()
+        runtime.close()
+    typer.echo(
+        f"ingested sequence {sequence.name} (id {sequence.id}): {sequence.frame_count} frames, "
+        f"format {sequence.source_format}"
+    )

@@ -1,0 +1,36 @@
+"""``sequence.ingest``: stream a recording from an import folder into a new sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from app.db.engine import session_scope
+from app.jobs.builtin import IngestParams
+from app.jobs.context import JobContext
+from app.jobs.executors import make_executor
+from app.services import ingest as ingest_service
+
+
+def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
+    settings = ctx.settings
+    path = ingest_service.check_import_path(Path(params.path), settings.allowed_import_roots)
+    ctx.progress(0.0, f"reading {path}", force=True)
+    executor = make_executor(settings)
+    try:
+        with session_scope(ctx.engine) as session:
+            sequence = ingest_service.ingest_sequence(
+                session,
+                sequences_dir=settings.sequences_dir,
+                data_dir=settings.data_dir,
+                path=path,
+                name=params.name,
+                fmt=params.format,
+                description=params.description,
+                actor_id=None,
+                executor=executor,
+                on_progress=ctx.progress_callback(0.0, 0.99),
+            )
+    finally:
+        executor.close()
+    return {"sequence_id": sequence.id, "name": sequence.name, "frames": sequence.frame_count}

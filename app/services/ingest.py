@@ -1,0 +1,202 @@
+"""Ingest a recording as a new sequence: all or nothing.
+
+Frames are written into a hidden staging store (``sequences/.incoming-<token>``); only when every frame
+is stored are the Sequence and Frame rows added, the staging folder renamed to ``sequences/<id>`` and the
+transaction committed. Any failure removes the staging folder and adds no row: the store is left exactly
+as it was.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+from pydantic import ValidationError
+from sqlmodel import Session, select
+
+from app.models import Frame, Job, Role, Sequence, SequenceCreate, SequenceStatus
+from app.services import audit
+from app.services import jobs as job_service
+from app.services.errors import Conflict, InvalidInput, PermissionDenied
+from pipeline.executor import Executor
+from pipeline.ingest.open import open_source
+from pipeline.ingest.run import IngestSummary, ingest_source
+from pipeline.ingest.source import SequenceSource
+
+log = logging.getLogger(__name__)
+
+ProgressCallback = Callable[[int, int], None]
+
+
+def _validated_name(name: str, source: str, description: str) -> SequenceCreate:
+    try:
+        return SequenceCreate(name=name, source=source, description=description)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise InvalidInput(f"invalid sequence: {problems}") from exc
+
+
+def check_import_path(path: Path, allowed_roots: list[Path]) -> Path:
+    """``path`` resolved, if it lies inside one of ``allowed_roots``; else PermissionDenied."""
+    resolved = Path(path).expanduser().resolve()
+    for root in allowed_roots:
+        if resolved == root or root in resolved.parents:
+            return resolved
+    allowed = ", ".join(str(r) for r in allowed_roots)
+    raise PermissionDenied(f"{resolved} is outside the import folders ({allowed})")
+
+
+def open_recording(path: Path, fmt: str = "auto") -> SequenceSource:
+    """Open a recording; malformed input becomes InvalidInput naming the file and the problem."""
+    try:
+        return open_source(Path(path), fmt)
+    except ValueError as exc:
+        raise InvalidInput(str(exc)) from exc
+
+
+def ingest_sequence(
+    session: Session,
+    *,
+    sequences_dir: Path,
+    data_dir: Path,
+    path: Path,
+    name: str,
+    fmt: str = "auto",
+    description: str = "",
+    actor_id: int | None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> Sequence:
+    """Ingest the recording at ``path`` as sequence ``name``. Commits once, at the end.
+
+    Raises
+    ------
+    Conflict
+        A sequence with this name exists.
+    InvalidInput
+        The recording is malformed (the message names the file) or the name is invalid.
+    """
+    data = _validated_name(name, str(Path(path).expanduser().resolve()), description)
+    if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
+        raise Conflict(f"a sequence named {data.name!r} already exists")
+    source = open_recording(path, fmt)
+    sequences_dir.mkdir(parents=True, exist_ok=True)
+    staging = sequences_dir / f".incoming-{uuid.uuid4().hex}"
+    final: Path | None = None
+    try:
+        try:
+            summary = ingest_source(source, staging, executor=executor, on_progress=on_progress)
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from exc
+        sequence = _add_rows(session, data, source, summary, actor_id)
+        final = sequences_dir / str(sequence.id)
+        if final.exists():  # left behind by a deleted sequence whose id SQLite reused
+            shutil.move(
+                str(final), str(sequences_dir / f".orphan-{sequence.id}-{uuid.uuid4().hex}")
+            )
+        staging.rename(final)
+        sequence.storage_dir = str(final.relative_to(data_dir))
+        session.add(sequence)
+        session.commit()
+    except BaseException:
+        session.rollback()
+        shutil.rmtree(staging, ignore_errors=True)
+        if final is not None and final.exists():
+            shutil.rmtree(final, ignore_errors=True)
+        raise
+    session.refresh(sequence)
+    log.info(
+        "ingested %s: %d frames, %d points",
+        sequence.name,
+        summary.frame_count,
+        summary.total_points,
+    )
+    return sequence
+
+
+def _add_rows(
+    session: Session,
+    data: SequenceCreate,
+    source: SequenceSource,
+    summary: IngestSummary,
+    actor_id: int | None,
+) -> Sequence:
+    calibration = {}
+    if source.calibration is not None:
+        c = source.calibration
+        calibration = {
+            "fx": c.fx_px, "fy": c.fy_px, "cx": c.cx_px, "cy": c.cy_px,
+            "image_width": c.image_width_px, "image_height": c.image_height_px,
+            "baseline": c.baseline_m,
+        }  # fmt: skip
+    sequence = Sequence.model_validate(
+        data,
+        update={
+            "source_format": source.format,
+            "calibration": calibration,
+            "frame_count": summary.frame_count,
+            "status": SequenceStatus.ready,
+            "created_by_id": actor_id,
+        },
+    )
+    session.add(sequence)
+    session.flush()
+    if sequence.id is None:
+        raise RuntimeError("sequence row without id")
+    for stats in summary.frames:
+        pose = source.poses[stats.index]
+        session.add(
+            Frame(
+                sequence_id=sequence.id,
+                index=stats.index,
+                timestamp_s=float(source.timestamps_s[stats.index]),
+                pose=[float(v) for v in pose.reshape(-1)],
+                point_count=stats.point_count,
+                has_image=False,
+            )
+        )
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="sequence.ingest",
+        object_type="sequence",
+        object_id=sequence.id,
+        after={
+            "name": sequence.name,
+            "source": sequence.source,
+            "format": source.format,
+            "frames": summary.frame_count,
+            "points": summary.total_points,
+            "ground_truth": list(summary.ground_truth_files),
+        },
+    )
+    return sequence
+
+
+def enqueue_ingest(
+    session: Session,
+    *,
+    path: str,
+    name: str,
+    fmt: str,
+    description: str,
+    allowed_roots: list[Path],
+    actor_id: int | None,
+    actor_role: Role | None,
+) -> Job:
+    """Validate what can be checked cheaply (folder, name, structure), then queue the ingest job."""
+    resolved = check_import_path(Path(path), allowed_roots)
+    data = _validated_name(name, str(resolved), description)
+    if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
+        raise Conflict(f"a sequence named {data.name!r} already exists")
+    open_recording(resolved, fmt)
+    return job_service.enqueue(
+        session,
+        kind="sequence.ingest",
+        params={"path": str(resolved), "name": name, "format": fmt, "description": description},
+        actor_id=actor_id,
+        actor_role=actor_role,
+    )

@@ -1,0 +1,136 @@
+"""Stream a :class:`~pipeline.ingest.source.SequenceSource` into an array store, frame by frame."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.executor import Executor, SerialExecutor
+from pipeline.ingest.source import SequenceSource
+from pipeline.io.arraystore import ArrayStore
+from pipeline.io.layout import MAX_FRAME_INDEX, POSES_KEY, TIMESTAMPS_KEY
+
+ProgressCallback = Callable[[int, int], None]
+
+GROUND_TRUTH_FILES = ("ground_truth/trees.csv", "ground_truth/poses_true.txt")
+
+
+@dataclass(frozen=True)
+class FrameStats:
+    """What one stored frame holds."""
+
+    index: int
+    shape: tuple[int, ...]
+    point_count: int
+    has_colors: bool
+
+
+@dataclass(frozen=True)
+class IngestSummary:
+    """Result of :func:`ingest_source`.
+
+    Attributes
+    ----------
+    frames : tuple of FrameStats
+        One per frame, in order.
+    total_points : int
+        Finite points over all frames.
+    ground_truth_files : tuple of str
+        Ground-truth files copied into the store (relative paths).
+    """
+
+    frames: tuple[FrameStats, ...]
+    total_points: int
+    ground_truth_files: tuple[str, ...]
+
+    @property
+    def frame_count(self) -> int:
+        return len(self.frames)
+
+
+def check_source(source: SequenceSource) -> None:
+    """Validate what a source knows before any frame is read (``ValueError`` naming the source)."""
+    n = len(source)
+    if n == 0:
+        raise ValueError(f"{source.root}: the sequence has no frames")
+    if n > MAX_FRAME_INDEX + 1:
+        raise ValueError(f"{source.root}: {n} frames; at most {MAX_FRAME_INDEX + 1} are supported")
+    times = np.asarray(source.timestamps_s, dtype=np.float64)
+    poses = np.asarray(source.poses, dtype=np.float64)
+    if times.shape != (n,):
+        raise ValueError(f"{source.root}: {times.shape[0]} timestamps for {n} frames")
+    if poses.shape != (n, 4, 4):
+        raise ValueError(f"{source.root}: poses have shape {poses.shape}, expected ({n}, 4, 4)")
+    if not np.all(np.isfinite(times)) or not np.all(np.isfinite(poses)):
+        raise ValueError(f"{source.root}: timestamps or poses contain NaN or inf")
+    if n > 1 and np.any(np.diff(times) <= 0):
+        bad = int(np.argmax(np.diff(times) <= 0)) + 1
+        raise ValueError(f"{source.root}: timestamps not strictly increasing at frame {bad}")
+
+
+def _store_frame(source: SequenceSource, store_root: str, index: int) -> FrameStats:
+    """Load frame ``index`` of ``source`` and write it; module level so that it pickles."""
+    frame = source.load_frame(index)
+    store = ArrayStore(store_root)
+    store.write_frame(index, frame.points, frame.colors)
+    finite = int(np.count_nonzero(np.all(np.isfinite(frame.points), axis=-1)))
+    return FrameStats(index, tuple(frame.points.shape), finite, frame.colors is not None)
+
+
+def ingest_source(
+    source: SequenceSource,
+    store_root: Path,
+    *,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> IngestSummary:
+    """Write every frame of ``source``, its poses and timestamps into a new store at ``store_root``.
+
+    Parameters
+    ----------
+    source : SequenceSource
+        The opened recording.
+    store_root : Path
+        Must not exist yet (the caller renames it into place after success).
+    executor : Executor, default=SerialExecutor()
+        Frames are loaded and written in parallel through it; memory stays bounded by its
+        in-flight limit.
+    on_progress : callable (done, total), optional
+        Called after each frame; raising from it stops the ingest.
+
+    Raises
+    ------
+    ValueError
+        For a malformed source or frame, naming the file. ``store_root`` may then hold a partial
+        store that the caller removes.
+    """
+    check_source(source)
+    root = Path(store_root)
+    if root.exists():
+        raise ValueError(f"{root}: ingest target already exists")
+    root.mkdir(parents=True)
+    store = ArrayStore(root)
+    store.write(POSES_KEY, np.ascontiguousarray(source.poses, dtype=np.float64))
+    store.write(TIMESTAMPS_KEY, np.ascontiguousarray(source.timestamps_s, dtype=np.float64))
+    run = executor or SerialExecutor()
+    stats = run.map(
+        partial(_store_frame, source, str(root)), list(range(len(source))), on_progress=on_progress
+    )
+    copied = []
+    for rel in GROUND_TRUTH_FILES:
+        src = Path(source.root) / rel
+        if src.is_file():
+            dst = root / rel
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dst)
+            copied.append(rel)
+    return IngestSummary(
+        frames=tuple(stats),
+        total_points=sum(s.point_count for s in stats),
+        ground_truth_files=tuple(copied),
+    )
