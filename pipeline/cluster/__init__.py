@@ -1,0 +1,1 @@
+"""Clustering of ground-removed maps into tree candidates."""
