@@ -215,7 +215,20 @@ MALFORMED_AT_READ = [
     (
         "more poses than frames",
         _edit("poses.txt", GOOD_LINE + "".join(f"{t} 1 2 3 0 0 0 1\n" for t in (0.1, 0.2, 0.3))),
-        r"pointcloud: 3 frame files .*poses\.txt has 4 poses",
+        r"pointcloud/000003\.npz: missing frame file \(3 frame files .*poses\.txt has 4 poses\)",
+    ),
+    (
+        "more frames than poses",
+        lambda r: (r / "pointcloud/000003.npz").write_bytes(
+            (r / "pointcloud/000000.npz").read_bytes()
+        ),
+        r"pointcloud: 4 frame files \(NNNNNN\.npz\) but .*poses\.txt has 3 poses",
+    ),
+    (
+        "frame missing in the middle",
+        lambda r: (r / "pointcloud/000001.npz").unlink(),
+        r"000001\.npz: missing frame file \(2 frame files \(NNNNNN\.npz\) but .*poses\.txt has "
+        r"3 poses\)",
     ),
     (
         "frame gap",

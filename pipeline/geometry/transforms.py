@@ -1,15 +1,19 @@
 """Rigid transforms: 4 x 4 homogeneous matrices acting on (N, 3) points.
 
 Convention: ``T_a_b`` maps points from frame ``b`` into frame ``a``; a pose "camera to world" is
-``T_world_camera``. Camera frame: x forward, y left, z up (metres).
+``T_world_camera``. Camera frame: x forward, y left, z up (metres). Quaternions are Hamilton,
+scalar last (``qx qy qz qw``); pose rows are ``t tx ty tz qx qy qz qw`` (as in ``poses.txt``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial.transform import Rotation
 
 FloatArray = npt.NDArray[np.float64]
+ORTHONORMAL_TOL = 1e-6
+"""Largest entry of ``R^T R - I`` that ``check_rotations`` accepts."""
 
 
 def check_transform(
@@ -55,36 +59,128 @@ def apply(transform: npt.ArrayLike, points: npt.ArrayLike) -> npt.NDArray[np.flo
 
 
 def quat_xyzw_to_matrix(quat_xyzw: npt.ArrayLike) -> FloatArray:
-    """Rotation matrices from Hamilton quaternions ``(x, y, z, w)``, normalised first.
+    """Rotation matrices from Hamilton quaternions ``(x, y, z, w)`` (scalar last).
 
     Parameters
     ----------
-    quat_xyzw : array-like of shape (4,) or (N, 4)
+    quat_xyzw : array-like of shape (..., 4), e.g. (4,) or (N, 4)
+        Quaternions ``qx qy qz qw``; normalised here, need not be unit.
 
     Returns
     -------
-    ndarray of shape (3, 3) or (N, 3, 3)
+    ndarray of shape (..., 3, 3), float64
+        Rotation matrices ``R`` such that ``v_world = R @ v_local``: (3, 3) for one quaternion,
+        (N, 3, 3) for N.
+
+    Raises
+    ------
+    ValueError
+        If the shape is wrong, a value is not finite, or a quaternion has zero norm.
     """
     q = np.asarray(quat_xyzw, dtype=np.float64)
-    single = q.ndim == 1
-    q = np.atleast_2d(q)
-    if q.shape[-1] != 4:
-        raise ValueError(f"quaternions must have 4 components (x y z w), got shape {q.shape}")
-    norm = np.linalg.norm(q, axis=1)
-    if np.any(~np.isfinite(norm)) or np.any(norm < 1e-12):
-        raise ValueError("quaternions must be finite and non-zero")
-    x, y, z, w = (q / norm[:, None]).T
-    m = np.empty((len(q), 3, 3))
-    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    m[:, 0, 1] = 2 * (x * y - z * w)
-    m[:, 0, 2] = 2 * (x * z + y * w)
-    m[:, 1, 0] = 2 * (x * y + z * w)
-    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    m[:, 1, 2] = 2 * (y * z - x * w)
-    m[:, 2, 0] = 2 * (x * z - y * w)
-    m[:, 2, 1] = 2 * (y * z + x * w)
-    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return m[0] if single else m
+    if q.shape[-1:] != (4,):
+        raise ValueError(
+            f"quaternions must have shape (..., 4), 4 components (x y z w), got shape {q.shape}"
+        )
+    if not np.all(np.isfinite(q)):
+        raise ValueError("quaternions must be finite (got NaN or inf)")
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ValueError("quaternion with zero norm (quaternions must be non-zero)")
+    x, y, z, w = np.moveaxis(q / norm, -1, 0)
+    rot = np.empty((*q.shape[:-1], 3, 3), dtype=np.float64)
+    rot[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    rot[..., 0, 1] = 2.0 * (x * y - z * w)
+    rot[..., 0, 2] = 2.0 * (x * z + y * w)
+    rot[..., 1, 0] = 2.0 * (x * y + z * w)
+    rot[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    rot[..., 1, 2] = 2.0 * (y * z - x * w)
+    rot[..., 2, 0] = 2.0 * (x * z - y * w)
+    rot[..., 2, 1] = 2.0 * (y * z + x * w)
+    rot[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return rot
+
+
+def matrix_to_quat_xyzw(rotation: npt.ArrayLike) -> FloatArray:
+    """Convert rotation matrices to unit Hamilton quaternions (scalar last, ``qw >= 0``).
+
+    Parameters
+    ----------
+    rotation : array-like of shape (..., 3, 3)
+        Proper rotation matrices (orthonormal within 1e-6, determinant +1).
+
+    Returns
+    -------
+    ndarray of shape (..., 4), float64
+        ``qx qy qz qw`` with ``qw >= 0``.
+
+    Raises
+    ------
+    ValueError
+        If the shape is wrong or a matrix is not a proper rotation.
+    """
+    rot = np.asarray(rotation, dtype=np.float64)
+    if rot.shape[-2:] != (3, 3):
+        raise ValueError(f"rotation matrices must have shape (..., 3, 3), got {rot.shape}")
+    check_rotations(rot, "rotation")
+    flat = rot.reshape(-1, 3, 3)
+    quat = Rotation.from_matrix(flat).as_quat()
+    quat = np.where(quat[:, 3:4] < 0.0, -quat, quat)
+    return np.asarray(quat.reshape((*rot.shape[:-2], 4)), dtype=np.float64)
+
+
+def check_rotations(rot: npt.NDArray[np.float64], what: str) -> None:
+    """Raise ``ValueError`` (prefixed ``what``) unless every (..., 3, 3) matrix is a proper rotation.
+
+    Proper: finite, orthonormal within ``ORTHONORMAL_TOL`` and determinant +1.
+    """
+    if not np.all(np.isfinite(rot)):
+        raise ValueError(f"{what}: matrices must be finite")
+    gram = np.einsum("...ji,...jk->...ik", rot, rot)
+    if np.any(np.abs(gram - np.eye(3)) > ORTHONORMAL_TOL) or np.any(np.linalg.det(rot) < 0):
+        raise ValueError(f"{what}: not a proper rotation matrix (orthonormal, det +1)")
+
+
+def poses_to_rows(timestamps_s: npt.ArrayLike, poses_c2w: npt.ArrayLike) -> FloatArray:
+    """Convert timestamps and 4x4 poses to ``t tx ty tz qx qy qz qw`` rows.
+
+    Parameters
+    ----------
+    timestamps_s : array-like of shape (N,)
+        Seconds, strictly increasing.
+    poses_c2w : array-like of shape (N, 4, 4)
+        Camera-to-world homogeneous transforms.
+
+    Returns
+    -------
+    ndarray of shape (N, 8), float64
+    """
+    times = np.asarray(timestamps_s, dtype=np.float64)
+    poses = np.asarray(poses_c2w, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or times.shape != (poses.shape[0],):
+        raise ValueError(
+            f"need timestamps (N,) and poses (N, 4, 4), got {times.shape} and {poses.shape}"
+        )
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(poses))):
+        raise ValueError("timestamps and poses must be finite")
+    if np.any(np.diff(times) <= 0.0):
+        raise ValueError("timestamps must be strictly increasing")
+    if not np.allclose(poses[:, 3, :], [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError("poses must have last row [0, 0, 0, 1]")
+    quat = matrix_to_quat_xyzw(poses[:, :3, :3])
+    return np.column_stack([times, poses[:, :3, 3], quat])
+
+
+def rows_to_poses(rows: npt.ArrayLike) -> FloatArray:
+    """Convert ``t tx ty tz qx qy qz qw`` rows (N, 8) to camera-to-world poses (N, 4, 4)."""
+    arr = np.asarray(rows, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 8:
+        raise ValueError(f"pose rows must have shape (N, 8), got {arr.shape}")
+    poses = np.zeros((arr.shape[0], 4, 4), dtype=np.float64)
+    poses[:, :3, :3] = quat_xyzw_to_matrix(arr[:, 4:8])
+    poses[:, :3, 3] = arr[:, 1:4]
+    poses[:, 3, 3] = 1.0
+    return poses
 
 
 def pose_matrix(translation: npt.ArrayLike, quat_xyzw: npt.ArrayLike) -> FloatArray:

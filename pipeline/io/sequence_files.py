@@ -1,0 +1,298 @@
+"""Per-file readers and writers of a sequence folder (layout in :mod:`pipeline.io.sequence_folder`).
+
+Each reader validates one file and raises ``ValueError`` naming the file (and line) and the
+problem; each writer writes atomically (temporary file beside the target, then rename).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import tempfile
+import zipfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+from pipeline.geometry.transforms import poses_to_rows, rows_to_poses
+from pipeline.io.sequence_records import Calibration, Frame, TreeRecord
+
+CALIBRATION_FILE = "calibration.yaml"
+POSES_FILE = "poses.txt"
+POINTCLOUD_DIR = "pointcloud"
+TREES_FILE = "ground_truth/trees.csv"
+POSES_TRUE_FILE = "ground_truth/poses_true.txt"
+METADATA_FILE = "sequence.json"
+TREES_CSV_HEADER = ("tree_id", "x", "y", "dbh_m", "height_m", "lean_deg", "lean_azimuth_deg")
+_CALIBRATION_KEYS = ("fx", "fy", "cx", "cy", "image_width", "image_height", "baseline")
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+
+def frame_path(root: Path, index: int) -> Path:
+    """Path of frame ``index`` (0-based) in the sequence folder ``root``."""
+    if index < 0 or index > 999_999:
+        raise ValueError(f"frame index must be in 0..999999, got {index}")
+    return Path(root) / POINTCLOUD_DIR / f"{index:06d}.npz"
+
+
+def _atomic_write(path: Path, write: Any, mode: str = "w") -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as handle:
+            write(handle)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_calibration(root: Path, calibration: Calibration) -> Path:
+    """Write ``calibration.yaml`` into ``root``; returns its path."""
+    data = {
+        "fx": float(calibration.fx_px),
+        "fy": float(calibration.fy_px),
+        "cx": float(calibration.cx_px),
+        "cy": float(calibration.cy_px),
+        "image_width": int(calibration.image_width_px),
+        "image_height": int(calibration.image_height_px),
+        "baseline": float(calibration.baseline_m),
+    }
+    path = Path(root) / CALIBRATION_FILE
+    _atomic_write(path, lambda f: yaml.safe_dump(data, f, sort_keys=False))
+    return path
+
+
+def write_poses(path: Path, timestamps_s: npt.ArrayLike, poses_c2w: npt.ArrayLike) -> Path:
+    """Write poses as ``t tx ty tz qx qy qz qw`` lines (format of ``poses.txt``).
+
+    Parameters
+    ----------
+    path : Path
+        Output file (e.g. ``root / "poses.txt"``).
+    timestamps_s : array-like of shape (N,)
+        Seconds, strictly increasing.
+    poses_c2w : array-like of shape (N, 4, 4)
+        Camera-to-world transforms with proper rotations.
+    """
+    rows = poses_to_rows(timestamps_s, poses_c2w)
+    text = "".join(" ".join(repr(float(v)) for v in row) + "\n" for row in rows)
+    _atomic_write(Path(path), lambda f: f.write(text))
+    return Path(path)
+
+
+def write_trees_csv(path: Path, trees: Sequence[TreeRecord]) -> Path:
+    """Write ground-truth trees as ``trees.csv`` (header ``TREES_CSV_HEADER``)."""
+    ids = [t.tree_id for t in trees]
+    if len(set(ids)) != len(ids):
+        raise ValueError("tree ids must be unique")
+
+    def write(handle: Any) -> None:
+        writer = csv.writer(handle, lineterminator="\n")
+        writer.writerow(TREES_CSV_HEADER)
+        for t in trees:
+            values = (t.x_m, t.y_m, t.dbh_m, t.height_m, t.lean_deg, t.lean_azimuth_deg)
+            writer.writerow([int(t.tree_id), *(repr(float(v)) for v in values)])
+
+    _atomic_write(Path(path), write)
+    return Path(path)
+
+
+def write_frame(path: Path, frame: Frame, *, compress: bool = False) -> Path:
+    """Write one frame as ``.npz`` (atomically: temporary file, then rename).
+
+    Parameters
+    ----------
+    path : Path
+        Usually ``frame_path(root, index)``.
+    frame : Frame
+        Arrays to store; ``None`` members are omitted.
+    compress : bool, default=False
+        Use ``np.savez_compressed`` (smaller, slower).
+    """
+    arrays: dict[str, Any] = {"points": frame.points}
+    for name in ("colors", "instance", "semantic"):
+        value = getattr(frame, name)
+        if value is not None:
+            arrays[name] = value
+
+    def save(handle: Any) -> None:
+        if compress:
+            np.savez_compressed(handle, **arrays)
+        else:
+            np.savez(handle, **arrays)
+
+    _atomic_write(Path(path), save, mode="wb")
+    return Path(path)
+
+
+def write_metadata(root: Path, metadata: Mapping[str, Any]) -> Path:
+    """Write ``sequence.json`` (a JSON object) into ``root``."""
+    text = json.dumps(dict(metadata), indent=2, sort_keys=True) + "\n"
+    path = Path(root) / METADATA_FILE
+    _atomic_write(path, lambda f: f.write(text))
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+def read_calibration(path: Path) -> Calibration:
+    """Read and validate ``calibration.yaml``; errors name the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: missing calibration file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(
+            f"{path}: expected a YAML mapping with keys {', '.join(_CALIBRATION_KEYS)}"
+        )
+    missing = [k for k in _CALIBRATION_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing key(s) {', '.join(missing)}")
+    for key in _CALIBRATION_KEYS:
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{path}: key '{key}' must be a number, got {value!r}")
+    for key in ("image_width", "image_height"):
+        value = data[key]
+        if not float(value).is_integer():
+            raise ValueError(f"{path}: key '{key}' must be an integer, got {value!r}")
+    try:
+        return Calibration(
+            fx_px=float(data["fx"]),
+            fy_px=float(data["fy"]),
+            cx_px=float(data["cx"]),
+            cy_px=float(data["cy"]),
+            image_width_px=int(data["image_width"]),
+            image_height_px=int(data["image_height"]),
+            baseline_m=float(data["baseline"]),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+
+
+def read_poses(path: Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Read a poses file; returns ``(timestamps_s (N,), poses_c2w (N, 4, 4))``.
+
+    Raises ValueError naming the file and line for a missing file, a wrong number of columns,
+    a non-numeric or non-finite value, a zero quaternion, non-increasing timestamps or no poses.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: missing poses file")
+    rows: list[list[float]] = []
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a text file ({exc})") from exc
+    for number, line in enumerate(lines, start=1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        fields = stripped.split()
+        if len(fields) != 8:
+            raise ValueError(
+                f"{path}, line {number}: expected 8 values 't tx ty tz qx qy qz qw', "
+                f"got {len(fields)}"
+            )
+        try:
+            values = [float(f) for f in fields]
+        except ValueError as exc:
+            raise ValueError(f"{path}, line {number}: not a number ({exc})") from exc
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"{path}, line {number}: NaN or infinite value")
+        if math.fsum(v * v for v in values[4:]) < 1e-12:
+            raise ValueError(f"{path}, line {number}: quaternion has zero norm")
+        if rows and values[0] <= rows[-1][0]:
+            raise ValueError(
+                f"{path}, line {number}: timestamp {values[0]!r} is not greater than the "
+                f"previous {rows[-1][0]!r} (timestamps must be strictly increasing)"
+            )
+        rows.append(values)
+    if not rows:
+        raise ValueError(f"{path}: no poses")
+    arr = np.asarray(rows, dtype=np.float64)
+    return arr[:, 0].copy(), rows_to_poses(arr)
+
+
+def read_trees_csv(path: Path) -> tuple[TreeRecord, ...]:
+    """Read ``ground_truth/trees.csv``; errors name the file and line."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as handle:
+            table = list(csv.reader(handle))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read ({exc})") from exc
+    if not table or tuple(c.strip() for c in table[0]) != TREES_CSV_HEADER:
+        raise ValueError(f"{path}: header must be {','.join(TREES_CSV_HEADER)}")
+    trees: list[TreeRecord] = []
+    seen: set[int] = set()
+    for number, row in enumerate(table[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(TREES_CSV_HEADER):
+            raise ValueError(
+                f"{path}, line {number}: expected {len(TREES_CSV_HEADER)} columns, got {len(row)}"
+            )
+        try:
+            tree = TreeRecord(int(row[0]), *(float(c) for c in row[1:]))
+        except ValueError as exc:
+            raise ValueError(f"{path}, line {number}: {exc}") from exc
+        if tree.tree_id in seen:
+            raise ValueError(f"{path}, line {number}: duplicate tree_id {tree.tree_id}")
+        seen.add(tree.tree_id)
+        trees.append(tree)
+    return tuple(trees)
+
+
+def read_frame(path: Path, *, image_hw: tuple[int, int] | None = None) -> Frame:
+    """Load and validate one ``.npz`` frame.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.npz`` file.
+    image_hw : tuple of int, optional
+        ``(image_height, image_width)`` that an organized cloud must match.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: missing frame file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: unreadable frame file ({exc})") from exc
+    if "points" not in arrays:
+        raise ValueError(f"{path}: no 'points' array (found {sorted(arrays)})")
+    try:
+        frame = Frame(
+            points=arrays["points"],
+            colors=arrays.get("colors"),
+            instance=arrays.get("instance"),
+            semantic=arrays.get("semantic"),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    if frame.organized and image_hw is not None and frame.points.shape[:2] != image_hw:
+        raise ValueError(
+            f"{path}: organized 'points' has shape {frame.points.shape} but calibration.yaml "
+            f"says image_height x image_width = {image_hw[0]} x {image_hw[1]}"
+        )
+    return frame
