@@ -160,3 +160,23 @@ def test_serve_end_to_end(server: tuple[str, Path]) -> None:
     listing = httpx.get(f"{base}/api/sequences", headers={"Authorization": f"Bearer {token}"})
     assert listing.status_code == 200
     assert listing.json() == {"data": [], "count": 0}
+
+
+def test_simulate_then_ingest(tmp_path: Path) -> None:
+    out = tmp_path / "sim"
+    args = ("simulate", str(out), "--frames", "10", "--stride", "5", "--width", "160",
+            "--height", "90", "--trees", "8", "--plot-size-m", "20", "--seed", "3")  # fmt: skip
+    made = run_cli(tmp_path, *args)
+    assert made.returncode == 0, made.stderr
+    assert "wrote 2 frames and 8 trees" in made.stdout
+    again = run_cli(tmp_path, *args)
+    assert again.returncode == 1
+    assert "not empty" in again.stderr
+    bad = run_cli(tmp_path, "simulate", str(tmp_path / "x"), "--plot-size-m", "5")
+    assert bad.returncode == 2
+    assert "plot_size_m" in bad.stderr
+    ingested = run_cli(tmp_path / "data", "ingest", str(out), "--name", "sim")
+    assert ingested.returncode == 0, ingested.stderr
+    assert "2 frames, format folder" in ingested.stdout
+    gt = tmp_path / "data" / "sequences" / "1" / "ground_truth" / "trees.csv"
+    assert gt.read_text() == (out / "ground_truth" / "trees.csv").read_text()

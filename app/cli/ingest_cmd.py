@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from tqdm import tqdm
@@ -15,13 +16,41 @@ from app.services import ingest as ingest_service
 from app.services.errors import DomainError
 
 
+def _parse_options(items: list[str]) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            fail(f"--option expects KEY=VALUE, got {item!r}", code=2)
+        try:
+            options[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            options[key.strip()] = raw
+    return options
+
+
 def ingest(
     path: Annotated[Path, typer.Argument(help="Recording folder or file.")],
     name: Annotated[str, typer.Option("--name", help="Name of the new sequence.")],
     fmt: Annotated[str, typer.Option("--format", help="Recording format, or auto.")] = "auto",
+    option: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--option",
+            "-o",
+            help="Format option KEY=VALUE (VALUE parsed as JSON when it can be), repeatable; "
+            "e.g. -o pose_convention=optical -o cloud_topic=/points.",
+        ),
+    ] = None,
     description: Annotated[str, typer.Option(help="Free text shown in the dashboard.")] = "",
 ) -> None:
-    """Ingest a recording as a new sequence (all or nothing)."""
+    """Ingest a recording as a new sequence (all or nothing).
+
+    Formats: folder (calibration.yaml, poses.txt, pointcloud/), stereo (image_2/ + image_3/ or
+    left/ + right/ with calib.txt or calibration.yaml), depth (depth/ PNGs), pointfiles (PLY, PCD,
+    LAS, LAZ per frame) and rosbag (ROS 1 .bag or ROS 2 folder).
+    """
+    options = _parse_options(option or [])
     runtime = open_runtime()
     executor = make_executor(runtime.settings)
     bar = tqdm(total=0, unit="frame", desc=name, disable=None)
@@ -40,6 +69,7 @@ def ingest(
                 path=path,
                 name=name,
                 fmt=fmt,
+                options=options,
                 description=description,
                 actor_id=None,
                 executor=executor,

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from app import __version__
-from app.cli import db_cmd, ingest_cmd, jobs_cmd, user_cmd
+from app.cli import db_cmd, ingest_cmd, jobs_cmd, simulate_cmd, user_cmd
 from app.cli.common import fail, open_runtime
 
 app = typer.Typer(
@@ -23,6 +23,7 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.command("ingest")(ingest_cmd.ingest)
+app.command("simulate")(simulate_cmd.simulate)
 
 
 def _version(value: bool) -> None:
@@ -42,6 +43,8 @@ def root(
         level=logging.DEBUG if verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    if not verbose:
+        logging.getLogger("alembic").setLevel(logging.WARNING)
 
 
 @app.command()

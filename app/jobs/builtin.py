@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.jobs.registry import JobKind, register
@@ -20,6 +22,7 @@ class IngestParams(BaseModel):
     path: str = Field(min_length=1, max_length=4096, description="Recording file or folder.")
     name: str = Field(min_length=1, max_length=128, description="Name of the new sequence.")
     format: str = Field(default="auto", max_length=32, description="Recording format or auto.")
+    options: dict[str, Any] = Field(default_factory=dict, description="Format options.")
     description: str = Field(default="", max_length=4000)
 
 

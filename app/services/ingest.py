@@ -11,8 +11,9 @@ from __future__ import annotations
 import logging
 import shutil
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from pydantic import ValidationError
 from sqlmodel import Session, select
@@ -49,10 +50,12 @@ def check_import_path(path: Path, allowed_roots: list[Path]) -> Path:
     raise PermissionDenied(f"{resolved} is outside the import folders ({allowed})")
 
 
-def open_recording(path: Path, fmt: str = "auto") -> SequenceSource:
+def open_recording(
+    path: Path, fmt: str = "auto", options: Mapping[str, Any] | None = None
+) -> SequenceSource:
     """Open a recording; malformed input becomes InvalidInput naming the file and the problem."""
     try:
-        return open_source(Path(path), fmt)
+        return open_source(Path(path), fmt, options)
     except ValueError as exc:
         raise InvalidInput(str(exc)) from exc
 
@@ -65,6 +68,7 @@ def ingest_sequence(
     path: Path,
     name: str,
     fmt: str = "auto",
+    options: Mapping[str, Any] | None = None,
     description: str = "",
     actor_id: int | None,
     executor: Executor | None = None,
@@ -82,7 +86,7 @@ def ingest_sequence(
     data = _validated_name(name, str(Path(path).expanduser().resolve()), description)
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
-    source = open_recording(path, fmt)
+    source = open_recording(path, fmt, options)
     sequences_dir.mkdir(parents=True, exist_ok=True)
     staging = sequences_dir / f".incoming-{uuid.uuid4().hex}"
     final: Path | None = None
@@ -182,6 +186,7 @@ def enqueue_ingest(
     path: str,
     name: str,
     fmt: str,
+    options: Mapping[str, Any] | None = None,
     description: str,
     allowed_roots: list[Path],
     actor_id: int | None,
@@ -192,11 +197,17 @@ def enqueue_ingest(
     data = _validated_name(name, str(resolved), description)
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
-    open_recording(resolved, fmt)
+    open_recording(resolved, fmt, options)
     return job_service.enqueue(
         session,
         kind="sequence.ingest",
-        params={"path": str(resolved), "name": name, "format": fmt, "description": description},
+        params={
+            "path": str(resolved),
+            "name": name,
+            "format": fmt,
+            "options": dict(options or {}),
+            "description": description,
+        },
         actor_id=actor_id,
         actor_role=actor_role,
     )

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -16,7 +18,8 @@ from pipeline.io.sequence_folder import (
     read_sequence_folder,
 )
 
-FORMATS = ("folder",)
+FORMATS = ("folder", "stereo", "depth", "pointfiles", "rosbag")
+POINT_SUFFIXES = (".ply", ".pcd", ".las", ".laz")
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,30 +57,118 @@ class FolderSource:
 
 
 def detect_format(path: Path) -> str:
-    """The format of ``path`` (see :data:`FORMATS`); ``ValueError`` when none matches."""
+    """The format of ``path`` (see :data:`FORMATS`); ``ValueError`` when none matches.
+
+    In order: a sequence folder (``calibration.yaml`` and ``pointcloud/``); a ROS 1 ``.bag`` file or a
+    ROS 2 bag folder (``metadata.yaml``); stereo pairs (``image_2/`` + ``image_3/`` or ``left/`` +
+    ``right/``); depth images (``depth/``); a folder of per-frame ``.ply``/``.pcd``/``.las``/``.laz``.
+    """
     p = Path(path)
     if not p.exists():
         raise ValueError(f"{p}: no such file or directory")
-    if p.is_dir() and (p / CALIBRATION_FILE).is_file() and (p / POINTCLOUD_DIR).is_dir():
+    if p.is_file():
+        if p.suffix == ".bag":
+            return "rosbag"
+        raise ValueError(f"{p}: unknown recording file (expected a ROS 1 .bag)")
+    if (p / CALIBRATION_FILE).is_file() and (p / POINTCLOUD_DIR).is_dir():
         return "folder"
+    if (p / "metadata.yaml").is_file():
+        return "rosbag"
+    if ((p / "image_2").is_dir() and (p / "image_3").is_dir()) or (
+        (p / "left").is_dir() and (p / "right").is_dir()
+    ):
+        return "stereo"
+    if (p / "depth").is_dir():
+        return "depth"
+    if any(f.suffix.lower() in POINT_SUFFIXES and f.name != "map.ply" for f in p.iterdir()):
+        return "pointfiles"
     raise ValueError(
         f"{p}: unknown recording format (expected a sequence folder with {CALIBRATION_FILE} and "
-        f"{POINTCLOUD_DIR}/; supported: {', '.join(FORMATS)})"
+        f"{POINTCLOUD_DIR}/, stereo image folders, a depth/ folder, per-frame point files or a "
+        f"ROS bag; supported: {', '.join(FORMATS)})"
     )
 
 
-def open_source(path: Path, fmt: str = "auto") -> SequenceSource:
+def _open_folder(p: Path, **options: Any) -> SequenceSource:
+    return FolderSource(read_sequence_folder(p))
+
+
+def _open_stereo(p: Path, **options: Any) -> SequenceSource:
+    from pipeline.io.stereo import StereoParams, open_stereo_folder
+
+    sgbm = options.pop("sgbm", None)
+    params = StereoParams(**sgbm) if isinstance(sgbm, Mapping) else None
+    return open_stereo_folder(p, params=params, **options)
+
+
+def _open_depth(p: Path, **options: Any) -> SequenceSource:
+    from pipeline.io.depth import open_depth_folder
+
+    return open_depth_folder(p, **options)
+
+
+def _open_pointfiles(p: Path, **options: Any) -> SequenceSource:
+    from pipeline.io.pointfiles import PointFileFolderSource
+
+    poses = options.pop("poses_path", None)
+    return PointFileFolderSource(p, poses_path=Path(poses) if poses else None)
+
+
+def _open_rosbag(p: Path, **options: Any) -> SequenceSource:
+    from pipeline.io.rosbag import RosbagSource
+
+    return RosbagSource(p, **options)
+
+
+OPTIONS: dict[str, frozenset[str]] = {
+    "folder": frozenset(),
+    "stereo": frozenset({"pose_convention", "rate_hz", "sgbm"}),
+    "depth": frozenset({"depth_scale", "max_depth_m", "poses_file", "pose_convention", "rate_hz"}),
+    "pointfiles": frozenset({"poses_path"}),
+    "rosbag": frozenset({"cloud_topic", "pose_topic", "frame_id", "max_time_gap_s"}),
+}
+
+_OPENERS: dict[str, Callable[..., SequenceSource]] = {
+    "folder": _open_folder,
+    "stereo": _open_stereo,
+    "depth": _open_depth,
+    "pointfiles": _open_pointfiles,
+    "rosbag": _open_rosbag,
+}
+
+
+def open_source(
+    path: Path, fmt: str = "auto", options: Mapping[str, Any] | None = None
+) -> SequenceSource:
     """Open ``path`` in format ``fmt`` (``"auto"`` detects it).
+
+    Parameters
+    ----------
+    path : Path
+        Recording folder or file.
+    fmt : str, default="auto"
+        One of :data:`FORMATS`, or ``"auto"``.
+    options : mapping, optional
+        Format options: ``stereo``: ``pose_convention`` (camera/optical), ``rate_hz``, ``sgbm``
+        (a mapping of :class:`~pipeline.io.stereo.StereoParams` fields); ``depth``: ``depth_scale``,
+        ``max_depth_m``, ``poses_file``, ``pose_convention``, ``rate_hz``; ``pointfiles``:
+        ``poses_path``; ``rosbag``: ``cloud_topic``, ``pose_topic``, ``frame_id``,
+        ``max_time_gap_s``.
 
     Raises
     ------
     ValueError
-        Unknown format or malformed recording, naming the file and the problem.
+        Unknown format or option, or a malformed recording, naming the file and the problem.
     """
     p = Path(path)
     chosen = detect_format(p) if fmt == "auto" else fmt
-    if chosen not in FORMATS:
+    if chosen not in _OPENERS:
         raise ValueError(f"unknown format {fmt!r}; supported: auto, {', '.join(FORMATS)}")
-    if chosen == "folder":
-        return FolderSource(read_sequence_folder(p))
-    raise ValueError(f"format {chosen!r} cannot be opened")  # pragma: no cover
+    given = dict(options or {})
+    unknown = sorted(set(given) - OPTIONS[chosen])
+    if unknown:
+        allowed = ", ".join(sorted(OPTIONS[chosen])) or "none"
+        raise ValueError(
+            f"unknown option(s) {', '.join(unknown)} for format {chosen!r} (allowed: {allowed})"
+        )
+    return _OPENERS[chosen](p, **given)

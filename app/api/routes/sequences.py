@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, status
 from pydantic import BaseModel, Field
@@ -42,6 +42,7 @@ class IngestRequest(BaseModel):
     path: str = Field(min_length=1, max_length=4096, description="Inside an import folder.")
     name: str = Field(min_length=1, max_length=128)
     format: str = Field(default="auto", max_length=32)
+    options: dict[str, Any] = Field(default_factory=dict, description="Format options.")
     description: str = Field(default="", max_length=4000)
 
 
@@ -55,6 +56,7 @@ def ingest_sequence(
         path=body.path,
         name=body.name,
         fmt=body.format,
+        options=body.options,
         description=body.description,
         allowed_roots=runtime.settings.allowed_import_roots,
         actor_id=lead.id,

@@ -26,6 +26,7 @@ def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
                 path=path,
                 name=params.name,
                 fmt=params.format,
+                options=params.options,
                 description=params.description,
                 actor_id=None,
                 executor=executor,
