@@ -1,0 +1,144 @@
+"""Terrain-following ground removal: height above a smooth ground model instead of one plane.
+
+A sloped or bumpy plot defeats a single plane: one 0.5 m slab either misses the ground uphill or cuts
+trunks downhill. Here the ground height is estimated per grid cell from the lowest points, holes are
+filled from neighbours, the surface is smoothed, and a point is ground when it lies less than
+``height_m`` above the bilinearly interpolated surface.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+
+@dataclass(frozen=True)
+class TerrainConfig:
+    """Parameters of :func:`terrain_ground`.
+
+    Parameters
+    ----------
+    cell_m : float, default=1.0
+        Grid cell edge, metres.
+    low_percentile : float, default=5.0
+        A cell's ground height is this percentile of its points' z (robust to stray low points).
+    min_points_per_cell : int, default=20
+        Cells with fewer points take their height from neighbours.
+    smooth_cells : int, default=3
+        Median filter size over the height grid, cells (odd; 1 disables), removes cells whose lowest
+        points are a fallen log or a bush.
+    height_m : float, default=0.15
+        Points less than this above the ground model are ground.
+    refine_steps : int, default=2
+        Passes that re-estimate each cell from the residuals to the interpolated surface.
+    """
+
+    cell_m: float = 1.0
+    low_percentile: float = 5.0
+    min_points_per_cell: int = 20
+    smooth_cells: int = 3
+    height_m: float = 0.15
+    refine_steps: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("cell_m", "height_m"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if not 0 <= self.low_percentile <= 50:
+            raise ValueError(f"low_percentile must be in [0, 50], got {self.low_percentile}")
+        if self.min_points_per_cell < 1:
+            raise ValueError(f"min_points_per_cell must be >= 1, got {self.min_points_per_cell}")
+        if self.refine_steps < 0:
+            raise ValueError(f"refine_steps must be >= 0, got {self.refine_steps}")
+        if self.smooth_cells < 1 or self.smooth_cells % 2 == 0:
+            raise ValueError(f"smooth_cells must be odd and >= 1, got {self.smooth_cells}")
+
+
+@dataclass(frozen=True, eq=False)
+class GroundModel:
+    """Ground height grid (``heights[i, j]`` at cell centre ``origin + (i + 0.5, j + 0.5) cell``)."""
+
+    origin_xy: npt.NDArray[np.float64]
+    cell_m: float
+    heights: npt.NDArray[np.float64]
+    ground: npt.NDArray[np.bool_]
+
+    def height_at(self, xy: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Bilinear ground height at (N, 2) positions (clamped at the grid edge)."""
+        q = (np.asarray(xy, dtype=np.float64) - self.origin_xy) / self.cell_m - 0.5
+        coords = np.stack([q[:, 0], q[:, 1]])
+        return ndimage.map_coordinates(self.heights, coords, order=1, mode="nearest")
+
+    def height_above(self, points: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        pts = np.asarray(points, dtype=np.float64)
+        return pts[:, 2] - self.height_at(pts[:, :2])
+
+
+def terrain_ground(points: npt.ArrayLike, config: TerrainConfig | None = None) -> GroundModel:
+    """Estimate a ground surface under a z-up map and mark the points near it.
+
+    Parameters
+    ----------
+    points : array-like of shape (N, 3)
+        Finite points, metres.
+    config : TerrainConfig, optional
+    """
+    cfg = config or TerrainConfig()
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points must be finite")
+    origin = pts[:, :2].min(axis=0)
+    ij = np.floor((pts[:, :2] - origin) / cfg.cell_m).astype(np.int64)
+    shape = tuple(int(v) + 1 for v in ij.max(axis=0))
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    grid = _fill_holes(
+        _cell_percentile(flat, pts[:, 2], cfg.low_percentile, shape, cfg.min_points_per_cell)
+    )
+    if cfg.smooth_cells > 1:
+        grid = ndimage.median_filter(grid, size=cfg.smooth_cells, mode="nearest")
+    none = np.zeros(len(pts), dtype=bool)
+    model = GroundModel(origin_xy=origin, cell_m=cfg.cell_m, heights=grid, ground=none)
+    for _ in range(cfg.refine_steps):
+        # The lowest points of a sloped cell lie on its downhill side; the low percentile of the
+        # residuals to the interpolated surface removes that bias.
+        residual = pts[:, 2] - model.height_at(pts[:, :2])
+        shift = _cell_percentile(flat, residual, cfg.low_percentile, shape, cfg.min_points_per_cell)
+        grid = grid + _fill_holes(shift)
+        model = GroundModel(origin_xy=origin, cell_m=cfg.cell_m, heights=grid, ground=none)
+    ground = model.height_above(pts) < cfg.height_m
+    return GroundModel(origin_xy=origin, cell_m=cfg.cell_m, heights=grid, ground=ground)
+
+
+def _cell_percentile(
+    flat: npt.NDArray[np.int64],
+    values: npt.NDArray[np.float64],
+    percentile: float,
+    shape: tuple[int, ...],
+    min_count: int,
+) -> npt.NDArray[np.float64]:
+    """Per-cell percentile of ``values`` (NaN where a cell has fewer than ``min_count``)."""
+    order = np.lexsort((values, flat))
+    cells, start, counts = np.unique(flat[order], return_index=True, return_counts=True)
+    pick = start + np.floor((counts - 1) * percentile / 100.0).astype(np.int64)
+    out = np.full(shape[0] * shape[1], np.nan)
+    good = counts >= min_count
+    out[cells[good]] = values[order][pick[good]]
+    return out.reshape(shape)
+
+
+def _fill_holes(grid: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Replace NaN cells by the value of the nearest known cell."""
+    missing = np.isnan(grid)
+    if not np.any(missing):
+        return grid
+    if np.all(missing):
+        raise ValueError("no grid cell has enough points to estimate the ground")
+    _, (ii, jj) = ndimage.distance_transform_edt(missing, return_indices=True)
+    return grid[ii, jj]

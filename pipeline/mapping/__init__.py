@@ -1,0 +1,1 @@
+"""Global map building: voxel fusion of posed frames and pose refinement."""
