@@ -63,11 +63,7 @@ CALIB_KEYS: tuple[tuple[str, tuple[int, int]], ...] = (
     ("Tr_imu_to_velo", (3, 4)),
 )
 # Names used by the KITTI tracking / raw calibration files for the same matrices.
-_CALIB_ALIASES = {
-    "R_rect": "R0_rect",
-    "Tr_velo_cam": "Tr_velo_to_cam",
-    "Tr_imu_velo": "Tr_imu_to_velo",
-}
+_CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam", "Tr_imu_velo": "Tr_imu_to_velo"}  # fmt: skip
 
 
 def _write_atomic(path: Path, write: Callable[[IO[Any]], None], mode: str = "w") -> Path:
@@ -308,10 +304,8 @@ def calib_from_intrinsics(
 
     Parameters
     ----------
-    fx, fy : float
-        Focal lengths (px), > 0.
-    cx, cy : float
-        Principal point (px).
+    fx, fy, cx, cy : float
+        Focal lengths (px, > 0) and principal point (px) of the rectified left image.
     baseline_m : float
         Stereo baseline (m), > 0.
     """
@@ -407,13 +401,11 @@ def label_from_box(
     kitti = to_kitti(box)
     corners = kitti_corners(kitti)
     full = project_box_2d(corners, calib.P2)
-    if full is None:
+    clipped = project_box_2d(corners, calib.P2, (width, height))
+    if full is None or clipped is None:  # behind the camera
         return None
     x1, y1, x2, y2 = full
-    if x2 < 0 or y2 < 0 or x1 > width - 1 or y1 > height - 1:
-        return None
-    clipped = project_box_2d(corners, calib.P2, (width, height))
-    if clipped is None:  # pragma: no cover - same corners as `full`
+    if x2 < 0 or y2 < 0 or x1 > width - 1 or y1 > height - 1:  # misses the image
         return None
     full_area = _area(full)
     truncated = 1.0 - _area(clipped) / full_area if full_area > 0 else 0.0
