@@ -27,6 +27,7 @@ TABLES = {
     "dataset",
     "model_run",
     "audit_event",
+    "label_set",
 }
 
 
@@ -114,3 +115,25 @@ def test_startup_refuses_foreign_database(tmp_path: Path) -> None:
     engine.dispose()
     with pytest.raises(migrate.DatabaseOutOfDate, match="not created by Arborist"):
         Runtime.open(settings)
+
+
+def test_upgrade_keeps_existing_rows(tmp_path: Path) -> None:
+    url = _url(tmp_path)
+    migrate.upgrade(url, "0001")
+    engine = make_engine(url)
+    with engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO sequence (name, source, description, source_format, calibration, "
+                "frame_count, status, storage_dir, review_complete, created_at, updated_at) VALUES "
+                "('old', '', '', 'folder', '{}', 3, 'ready', 'sequences/1', 0, "
+                "'2026-01-01 00:00:00', '2026-01-01 00:00:00')"
+            )
+        )
+    migrate.upgrade(url)
+    with engine.connect() as conn:
+        row = conn.execute(
+            text("SELECT name, frame_count, map_point_count, map_params FROM sequence")
+        ).one()
+    engine.dispose()
+    assert tuple(row) == ("old", 3, 0, "{}")

@@ -40,7 +40,6 @@ def test_public_api_unchanged() -> None:
     assert pipeline.io.__all__ == [
         "FRAME_PARTS",
         "MAP_COLORS_KEY",
-        "MAP_GROUND_KEY",
         "MAP_POINTS_KEY",
         "ArrayInfo",
         "ArrayIntegrityError",
@@ -54,10 +53,9 @@ def test_public_api_unchanged() -> None:
     for name in ("FRAME_PARTS", "MAP_POINTS_KEY", "frame_key", "clusterset_labels_key"):
         assert getattr(pipeline.io, name) is getattr(layout, name)
         assert getattr(arraystore, name) is getattr(layout, name)  # still importable there
-    assert (layout.MAP_POINTS_KEY, layout.MAP_COLORS_KEY, layout.MAP_GROUND_KEY) == (
+    assert (layout.MAP_POINTS_KEY, layout.MAP_COLORS_KEY) == (
         "map/points",
         "map/colors",
-        "map/ground",
     )
     assert dict(layout.FRAME_PARTS) == {"frames": ("points", "colors"), "sparse": ("points",)}
 

@@ -12,6 +12,8 @@ from app.models.cluster import (
     ClusterSetPublic,
     ClusterSource,
     ClusterStatus,
+    LabelSet,
+    LabelSetPublic,
 )
 from app.models.common import utcnow
 from app.models.dataset import Dataset, DatasetPublic, ModelRun, ModelRunPublic
@@ -46,6 +48,8 @@ __all__ = [
     "JobCreate",
     "JobPublic",
     "JobStatus",
+    "LabelSet",
+    "LabelSetPublic",
     "ModelRun",
     "ModelRunPublic",
     "Role",

@@ -79,6 +79,9 @@ class ClusterBase(SQLModel):
     point_count: int = Field(default=0, ge=0)
     diameter_m: float | None = Field(default=None, ge=0)
     height_m: float | None = Field(default=None, ge=0)
+    trunk_x_m: float | None = None
+    trunk_y_m: float | None = None
+    base_z_m: float | None = None
 
 
 class Cluster(ClusterBase, table=True):
@@ -88,6 +91,12 @@ class Cluster(ClusterBase, table=True):
     cluster_set_id: int = Field(foreign_key="cluster_set.id", index=True, ondelete="CASCADE")
     label: int = Field(description="Label of the cluster's points in the set's labels array.")
     version: int = Field(default=1, ge=1, description="Optimistic-concurrency counter.")
+    carried_from_id: int | None = Field(
+        default=None,
+        foreign_key="cluster.id",
+        ondelete="SET NULL",
+        description="The reviewed cluster of an earlier run whose decision this one inherits.",
+    )
     reviewed_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
     reviewed_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
@@ -115,6 +124,37 @@ class ClusterPublic(SQLModel):
     point_count: int
     diameter_m: float | None
     height_m: float | None
+    trunk_x_m: float | None
+    trunk_y_m: float | None
+    base_z_m: float | None
     version: int
+    carried_from_id: int | None
     reviewed_by_id: int | None
     reviewed_at: datetime | None
+
+
+class LabelSet(SQLModel, table=True):
+    """Per-frame labels derived from a cluster set; the boxes live in the array store."""
+
+    __tablename__ = "label_set"
+
+    id: int | None = Field(default=None, primary_key=True)
+    sequence_id: int = Field(foreign_key="sequence.id", index=True, ondelete="CASCADE")
+    cluster_set_id: int = Field(foreign_key="cluster_set.id", index=True, ondelete="CASCADE")
+    params: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
+    frame_count: int = Field(default=0, ge=0)
+    labeled_frame_count: int = Field(default=0, ge=0)
+    box_count: int = Field(default=0, ge=0)
+    job_id: int | None = Field(default=None, foreign_key="job.id", ondelete="SET NULL")
+    created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+
+
+class LabelSetPublic(SQLModel):
+    id: int
+    sequence_id: int
+    cluster_set_id: int
+    params: dict[str, Any]
+    frame_count: int
+    labeled_frame_count: int
+    box_count: int
+    created_at: datetime

@@ -48,6 +48,8 @@ class Sequence(SequenceBase, table=True):
     )
     storage_dir: str = Field(default="", max_length=512, description="Relative to the data dir.")
     review_complete: bool = False
+    map_point_count: int = Field(default=0, ge=0, description="Points of the global map; 0: none.")
+    map_params: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
     created_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
     updated_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
@@ -60,6 +62,8 @@ class SequencePublic(SequenceBase):
     frame_count: int
     status: SequenceStatus
     review_complete: bool
+    map_point_count: int
+    map_params: dict[str, Any]
     created_at: datetime
     updated_at: datetime
 

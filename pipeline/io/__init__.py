@@ -4,7 +4,6 @@ from pipeline.io.arraystore import ArrayStore
 from pipeline.io.layout import (
     FRAME_PARTS,
     MAP_COLORS_KEY,
-    MAP_GROUND_KEY,
     MAP_POINTS_KEY,
     clusterset_labels_key,
     frame_key,
@@ -20,7 +19,6 @@ from pipeline.io.records import (
 __all__ = [
     "FRAME_PARTS",
     "MAP_COLORS_KEY",
-    "MAP_GROUND_KEY",
     "MAP_POINTS_KEY",
     "ArrayInfo",
     "ArrayIntegrityError",

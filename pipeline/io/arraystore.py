@@ -33,7 +33,6 @@ from pipeline.io.atomic import sha256_of as _sha256_of
 from pipeline.io.layout import (
     FRAME_PARTS,
     MAP_COLORS_KEY,
-    MAP_GROUND_KEY,
     MAP_POINTS_KEY,
     check_frame,
     clusterset_labels_key,
@@ -52,7 +51,6 @@ from pipeline.io.records import (
 __all__ = [
     "FRAME_PARTS",
     "MAP_COLORS_KEY",
-    "MAP_GROUND_KEY",
     "MAP_POINTS_KEY",
     "ArrayInfo",
     "ArrayIntegrityError",

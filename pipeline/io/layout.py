@@ -14,7 +14,9 @@ Layout::
         sparse/NNNNNN.points.npy     128-line sparsified frame, float32 N x 4 (x y z intensity)
         map/points.npy               fused global map, float32 N x 3 (world frame)
         map/colors.npy               optional uint8 N x 3
-        map/ground.npy               bool N, ground mask
+        clustersets/<id>/ground.npy  bool N, ground mask of the map used by that run
+        labelsets/<id>/boxes.npy     float64 M x 10 per-frame boxes: frame, cluster id, x y z,
+                                     dx dy dz, yaw (camera frame), frame points inside
         clustersets/<id>/labels.npy  int32 N, cluster label per map point (-1 = noise)
         trajectory/poses.npy         float64 N x 4 x 4, camera-to-world pose per frame
         trajectory/timestamps.npy    float64 N, seconds
@@ -39,14 +41,15 @@ import numpy as np
 __all__ = [
     "FRAME_PARTS",
     "MAP_COLORS_KEY",
-    "MAP_GROUND_KEY",
     "MAP_POINTS_KEY",
     "MAX_FRAME_INDEX",
     "POSES_KEY",
     "TIMESTAMPS_KEY",
     "check_frame",
+    "clusterset_ground_key",
     "clusterset_labels_key",
     "frame_key",
+    "label_set_key",
     "validate_key",
     "validate_prefix",
 ]
@@ -58,7 +61,6 @@ FRAME_PARTS: Mapping[str, tuple[str, ...]] = MappingProxyType(
 MAX_FRAME_INDEX = 999_999
 MAP_POINTS_KEY = "map/points"
 MAP_COLORS_KEY = "map/colors"
-MAP_GROUND_KEY = "map/ground"
 POSES_KEY = "trajectory/poses"
 TIMESTAMPS_KEY = "trajectory/timestamps"
 
@@ -96,11 +98,25 @@ def frame_key(kind: str, index: int | np.integer[Any], part: str) -> str:
 
 def clusterset_labels_key(clusterset_id: int | np.integer[Any]) -> str:
     """Key of a cluster set's label array: ``"clustersets/<id>/labels"`` (``id >= 0``)."""
-    if isinstance(clusterset_id, bool) or not isinstance(clusterset_id, int | np.integer):
-        raise ValueError(f"clusterset id must be an int, got {type(clusterset_id).__name__}")
-    if clusterset_id < 0:
-        raise ValueError(f"clusterset id must be >= 0, got {clusterset_id}")
-    return f"clustersets/{int(clusterset_id)}/labels"
+    return f"clustersets/{_clusterset_id(clusterset_id)}/labels"
+
+
+def clusterset_ground_key(clusterset_id: int | np.integer[Any]) -> str:
+    """Key of a cluster set's ground mask: ``"clustersets/<id>/ground"`` (``id >= 0``)."""
+    return f"clustersets/{_clusterset_id(clusterset_id)}/ground"
+
+
+def label_set_key(label_set_id: int | np.integer[Any]) -> str:
+    """Key of a label set's per-frame boxes: ``"labelsets/<id>/boxes"`` (``id >= 0``)."""
+    return f"labelsets/{_clusterset_id(label_set_id)}/boxes"
+
+
+def _clusterset_id(value: int | np.integer[Any]) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"clusterset id must be an int, got {type(value).__name__}")
+    if value < 0:
+        raise ValueError(f"clusterset id must be >= 0, got {value}")
+    return int(value)
 
 
 def validate_key(key: object) -> str:
