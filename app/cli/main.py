@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from app import __version__
-from app.cli import db_cmd, ingest_cmd, jobs_cmd, simulate_cmd, user_cmd
+from app.cli import db_cmd, ingest_cmd, jobs_cmd, pipeline_cmd, simulate_cmd, user_cmd
 from app.cli.common import fail, open_runtime
 
 app = typer.Typer(
@@ -24,6 +24,9 @@ app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.command("ingest")(ingest_cmd.ingest)
 app.command("simulate")(simulate_cmd.simulate)
+app.command("fuse")(pipeline_cmd.fuse)
+app.command("cluster")(pipeline_cmd.cluster)
+app.command("review")(pipeline_cmd.review)
 
 
 def _version(value: bool) -> None:

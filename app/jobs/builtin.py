@@ -28,6 +28,27 @@ class IngestParams(BaseModel):
 
 def register_builtin() -> None:
     """Register every built-in kind (idempotent)."""
+    from app.services.clustering import ClusterJobParams
+    from app.services.mapping import FuseJobParams
+
+    register(
+        JobKind(
+            name="map.fuse",
+            params_model=FuseJobParams,
+            handler="app.jobs.handlers.pipeline:fuse",
+            required_role=Role.lead,
+            description="Fuse a sequence's posed frames into its global map (voxel averaging).",
+        )
+    )
+    register(
+        JobKind(
+            name="map.cluster",
+            params_model=ClusterJobParams,
+            handler="app.jobs.handlers.pipeline:cluster",
+            required_role=Role.lead,
+            description="Remove the ground and cluster the map into tree candidates (new run).",
+        )
+    )
     register(
         JobKind(
             name="storage.verify",

@@ -274,3 +274,10 @@ def _redraw(
     )  # fmt: skip
     _inherit(row, old)
     return row
+
+
+class ClusterJobParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sequence_id: int = Field(ge=1)
+    cluster: ClusterParams = Field(default_factory=ClusterParams)

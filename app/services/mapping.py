@@ -113,3 +113,10 @@ def _provided_map(source: Path) -> tuple[np.ndarray, np.ndarray | None]:
             except ValueError as exc:
                 raise InvalidInput(str(exc)) from exc
     raise InvalidInput(f"{source}: no provided map ({' or '.join(MAP_FILES)})")
+
+
+class FuseJobParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sequence_id: int = Field(ge=1)
+    fuse: FuseParams = Field(default_factory=FuseParams)

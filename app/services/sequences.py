@@ -121,3 +121,10 @@ def list_frames(
         .limit(limit)
     )
     return list(session.exec(query))
+
+
+def get_sequence_by_name(session: Session, *, name: str) -> Sequence:
+    sequence = session.exec(select(Sequence).where(Sequence.name == name)).first()
+    if sequence is None:
+        raise NotFound(f"no sequence named {name!r}")
+    return sequence

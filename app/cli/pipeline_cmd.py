@@ -1,0 +1,139 @@
+"""``arborist fuse / cluster / review``: the pipeline stages from the command line."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Annotated
+
+import typer
+from sqlmodel import Session
+from tqdm import tqdm
+
+from app.cli.common import fail, open_runtime
+from app.db.engine import session_scope
+from app.jobs.executors import make_executor
+from app.runtime import Runtime
+from app.services import clustering as clustering_service
+from app.services import mapping as mapping_service
+from app.services import review as review_service
+from app.services import sequences as sequence_service
+from app.services.errors import DomainError
+from app.services.storage import ProgressCallback
+
+Name = Annotated[str, typer.Argument(help="Sequence name.")]
+
+
+@contextmanager
+def _session() -> Iterator[tuple[Runtime, Session]]:
+    runtime = open_runtime()
+    try:
+        with session_scope(runtime.engine) as session:
+            yield runtime, session
+    except DomainError as exc:
+        fail(exc.detail)
+    finally:
+        runtime.close()
+
+
+@contextmanager
+def _bar(desc: str) -> Iterator[ProgressCallback]:
+    bar = tqdm(total=0, unit="frame", desc=desc, disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield progress
+    finally:
+        bar.close()
+
+
+def fuse(
+    name: Name,
+    voxel_m: Annotated[float, typer.Option(help="Voxel edge, metres.")] = 0.02,
+    max_range_m: Annotated[float, typer.Option(help="Horizontal range limit per frame, m.")] = 10.0,
+    min_observations: Annotated[int, typer.Option(help="Drop voxels seen fewer times.")] = 2,
+    provided: Annotated[
+        bool, typer.Option("--provided", help="Use the recording's map.ply instead of fusing.")
+    ] = False,
+) -> None:
+    """Build the global map of a sequence from its posed frames."""
+    params = mapping_service.FuseParams(
+        voxel_m=voxel_m,
+        max_range_m=max_range_m,
+        min_observations=min_observations,
+        use_provided_map=provided,
+    )
+    with _session() as (runtime, session), _bar(f"fuse {name}") as progress:
+        executor = make_executor(runtime.settings)
+        try:
+            sequence = sequence_service.get_sequence_by_name(session, name=name)
+            sequence = mapping_service.fuse_sequence(
+                session,
+                data_dir=runtime.settings.data_dir,
+                sequence_id=sequence.id or 0,
+                params=params,
+                actor_id=None,
+                executor=executor,
+                on_progress=progress,
+            )
+        finally:
+            executor.close()
+    typer.echo(f"map of {name}: {sequence.map_point_count} points")
+
+
+def cluster(
+    name: Name,
+    ground: Annotated[
+        str, typer.Option(help="ransac (one plane, the paper) or terrain.")
+    ] = "ransac",
+    eps_m: Annotated[float, typer.Option(help="DBSCAN radius, metres.")] = 0.1,
+    min_samples: Annotated[int, typer.Option(help="DBSCAN core threshold.")] = 10,
+    min_cluster_points: Annotated[int, typer.Option(help="Proposed-tree threshold.")] = 2000,
+) -> None:
+    """Remove the ground and cluster the map into a new run (review work carries over)."""
+    try:
+        params = clustering_service.ClusterParams(
+            ground=ground,
+            eps_m=eps_m,
+            min_samples=min_samples,
+            min_cluster_points=min_cluster_points,
+        )
+    except ValueError as exc:
+        fail(str(exc), code=2)
+    with _session() as (runtime, session):
+        sequence = sequence_service.get_sequence_by_name(session, name=name)
+        run = clustering_service.cluster_sequence(
+            session,
+            data_dir=runtime.settings.data_dir,
+            sequence_id=sequence.id or 0,
+            params=params,
+            actor_id=None,
+        )
+        clusters = clustering_service.list_clusters(session, cluster_set_id=run.id or 0)
+    by_status: dict[str, int] = {}
+    for c in clusters:
+        by_status[str(c.status)] = by_status.get(str(c.status), 0) + 1
+    summary = ", ".join(f"{n} {s}" for s, n in sorted(by_status.items())) or "no clusters"
+    typer.echo(f"cluster run {run.id} of {name}: {summary}")
+
+
+def review(
+    name: Name,
+    accept_proposed: Annotated[
+        bool, typer.Option("--accept-proposed", help="Accept every proposed cluster.")
+    ] = False,
+) -> None:
+    """Unattended review for scripts (the interactive review is in the browser)."""
+    if not accept_proposed:
+        fail("nothing to do: pass --accept-proposed", code=2)
+    with _session() as (_runtime, session):
+        sequence = sequence_service.get_sequence_by_name(session, name=name)
+        run = clustering_service.latest_cluster_set(session, sequence_id=sequence.id or 0)
+        if run is None or run.id is None:
+            fail(f"sequence {name!r} has no cluster run yet; run `arborist cluster {name}`")
+        accepted = review_service.accept_all_proposed(session, cluster_set_id=run.id, actor_id=None)
+    typer.echo(f"accepted {accepted} proposed clusters of run {run.id}")

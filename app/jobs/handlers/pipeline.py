@@ -1,0 +1,47 @@
+"""Pipeline stage jobs: map fusion and clustering (each a pure pipeline function behind a service)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from app.db.engine import session_scope
+from app.jobs.context import JobContext
+from app.jobs.executors import make_executor
+from app.services import clustering as clustering_service
+from app.services import mapping as mapping_service
+
+
+def fuse(ctx: JobContext, params: mapping_service.FuseJobParams) -> dict[str, Any]:
+    executor = make_executor(ctx.settings)
+    try:
+        with session_scope(ctx.engine) as session:
+            sequence = mapping_service.fuse_sequence(
+                session,
+                data_dir=ctx.settings.data_dir,
+                sequence_id=params.sequence_id,
+                params=params.fuse,
+                actor_id=None,
+                executor=executor,
+                on_progress=ctx.progress_callback(0.0, 0.95),
+            )
+    finally:
+        executor.close()
+    return {"sequence_id": sequence.id, "map_point_count": sequence.map_point_count}
+
+
+def cluster(ctx: JobContext, params: clustering_service.ClusterJobParams) -> dict[str, Any]:
+    ctx.progress(0.05, "removing the ground and clustering", force=True)
+    with session_scope(ctx.engine) as session:
+        run = clustering_service.cluster_sequence(
+            session,
+            data_dir=ctx.settings.data_dir,
+            sequence_id=params.sequence_id,
+            params=params.cluster,
+            actor_id=None,
+            job_id=ctx.job_id,
+        )
+        clusters = clustering_service.list_clusters(session, cluster_set_id=run.id or 0)
+    counts: dict[str, int] = {}
+    for c in clusters:
+        counts[str(c.status)] = counts.get(str(c.status), 0) + 1
+    return {"cluster_set_id": run.id, "clusters": len(clusters), "by_status": counts}

@@ -1,0 +1,286 @@
+"""Export labelled sparse frames as a KITTI-style object-detection dataset (PointRCNN's input).
+
+Layout of ``out_dir``::
+
+    training/velodyne/NNNNNN.bin   sparse frame, float32 x y z intensity, our camera frame
+                                   (x forward, y left, z up = KITTI's velodyne axes)
+    training/label_2/NNNNNN.txt    one line per box, pipeline.io.kitti.label_from_box
+    training/calib/NNNNNN.txt      pipeline.io.kitti.calib_from_intrinsics of the sequence
+    training/image_2/NNNNNN.png    copy of the left image, when the sequence has one
+    ImageSets/train.txt, val.txt   6-digit ids, sorted, one per line
+    manifest.json                  parameters, per-sequence counts and id ranges, totals
+
+Ids run ``000000, 000001, ...`` over the sequences in the given order, frames in the given order.
+The export is deterministic (same inputs, same bytes: no timestamps, sorted JSON keys) and atomic:
+everything is written into a hidden sibling ``.<name>.tmp-<random>`` directory that is renamed to
+``out_dir`` at the end and removed on any error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.executor import Executor, ProgressCallback, SerialExecutor
+from pipeline.export.manifest import (
+    MANIFEST_VERSION,
+    ExportConfig,
+    ExportManifest,
+    SequenceSummary,
+    is_name,
+    read_manifest,
+    val_sequence_names,
+)
+from pipeline.io.arraystore import ArrayStore
+from pipeline.io.atomic import fsync_dir
+from pipeline.io.kitti import (
+    calib_from_intrinsics,
+    label_from_box,
+    write_calib_file,
+    write_label_file,
+    write_velodyne,
+)
+from pipeline.io.layout import MAX_FRAME_INDEX, frame_key
+from pipeline.io.sequence_records import Calibration
+from pipeline.labels import FrameLabel
+
+__all__ = [
+    "MANIFEST_VERSION",
+    "ExportConfig",
+    "ExportManifest",
+    "ExportSequence",
+    "SequenceSummary",
+    "export_kitti",
+    "read_manifest",
+]
+
+
+@dataclass(frozen=True)
+class ExportSequence:
+    """One recorded sequence to export.
+
+    Parameters
+    ----------
+    name : str
+        Unique name (no whitespace), e.g. the sequence's name in the app.
+    store_root : Path
+        Root of the sequence's :class:`~pipeline.io.arraystore.ArrayStore`; must hold
+        ``sparse/NNNNNN.points`` for every exported frame (sparsify first).
+    calibration : Calibration
+        Rectified left-camera intrinsics (px), image size (px) and stereo baseline (m).
+    frame_indices : tuple of int
+        Store frame indices to export, at least one, distinct, in output order.
+    labels : tuple of tuple of FrameLabel
+        Per exported frame (same order as ``frame_indices``) its boxes in the camera frame.
+    image_paths : tuple of (Path or None), or None, default=None
+        Per exported frame its left image (PNG), copied to ``image_2``; None for none.
+    """
+
+    name: str
+    store_root: Path
+    calibration: Calibration
+    frame_indices: tuple[int, ...]
+    labels: tuple[tuple[FrameLabel, ...], ...]
+    image_paths: tuple[Path | None, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not is_name(self.name):
+            raise ValueError(f"sequence name must be non-empty without spaces, got {self.name!r}")
+        if not isinstance(self.calibration, Calibration):
+            raise ValueError(f"{self.name}: calibration must be a Calibration")
+        indices = tuple(self.frame_indices)
+        if not indices or len(set(indices)) != len(indices):
+            raise ValueError(f"{self.name}: frame_indices must be distinct and non-empty")
+        for i in indices:
+            frame_key("sparse", i, "points")  # validates the index
+        labels = tuple(tuple(frame) for frame in self.labels)
+        if len(labels) != len(indices):
+            raise ValueError(
+                f"{self.name}: {len(labels)} label tuples for {len(indices)} frame indices"
+            )
+        if not all(isinstance(lab, FrameLabel) for frame in labels for lab in frame):
+            raise ValueError(f"{self.name}: labels must be FrameLabel instances")
+        images = None
+        if self.image_paths is not None:
+            images = tuple(None if p is None else Path(p) for p in self.image_paths)
+            if len(images) != len(indices):
+                raise ValueError(
+                    f"{self.name}: {len(images)} image paths for {len(indices)} frame indices"
+                )
+            if any(p is not None and p.suffix.lower() != ".png" for p in images):
+                raise ValueError(f"{self.name}: image_2 holds PNG images; got another suffix")
+        object.__setattr__(self, "store_root", Path(self.store_root))
+        object.__setattr__(self, "frame_indices", tuple(int(i) for i in indices))
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "image_paths", images)
+
+
+@dataclass(frozen=True)
+class _FrameJob:
+    sequence: str
+    store_root: Path
+    source_index: int
+    out_id: int
+    labels: tuple[FrameLabel, ...]
+    calibration: Calibration
+    image_path: Path | None
+    training_dir: Path
+    class_name: str
+
+
+def _export_frame(job: _FrameJob) -> tuple[int, int]:
+    """Write one frame's files; returns ``(labels written, labels dropped)``."""
+    where = f"sequence {job.sequence!r} frame {job.source_index}"
+    key = frame_key("sparse", job.source_index, "points")
+    try:
+        sparse = ArrayStore(job.store_root).read(key, mmap=False)
+    except (OSError, ValueError) as exc:  # ArrayNotFoundError is an OSError
+        raise ValueError(f"{where}: cannot read sparse frame {key}: {exc}") from exc
+    if sparse.ndim != 2 or sparse.shape[1] != 4:
+        raise ValueError(f"{where}: sparse frame must have shape (N, 4), got {sparse.shape}")
+    name = f"{job.out_id:06d}"
+    out = job.training_dir
+    try:
+        write_velodyne(out / "velodyne" / f"{name}.bin", sparse)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from exc
+    c = job.calibration
+    calib = calib_from_intrinsics(c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.baseline_m)
+    image_wh = (c.image_width_px, c.image_height_px)
+    lines = [label_from_box(f.box, calib, image_wh, job.class_name) for f in job.labels]
+    kept = [line for line in lines if line is not None]
+    write_label_file(out / "label_2" / f"{name}.txt", kept)
+    write_calib_file(out / "calib" / f"{name}.txt", calib)
+    if job.image_path is not None:
+        (out / "image_2").mkdir(exist_ok=True)
+        shutil.copyfile(job.image_path, out / "image_2" / f"{name}.png")
+    return len(kept), len(lines) - len(kept)
+
+
+def _check_inputs(sequences: Sequence[ExportSequence]) -> None:
+    names = [s.name for s in sequences]
+    if not sequences:
+        raise ValueError("nothing to export: no sequences")
+    if len(set(names)) != len(names):
+        raise ValueError(f"sequence names must be distinct, got {names}")
+    total = sum(len(s.frame_indices) for s in sequences)
+    if total > MAX_FRAME_INDEX + 1:
+        raise ValueError(f"{total} frames exceed the {MAX_FRAME_INDEX + 1} six-digit ids")
+    for s in sequences:
+        store = ArrayStore(s.store_root)
+        for i in s.frame_indices:
+            key = frame_key("sparse", i, "points")
+            if not store.exists(key):
+                raise ValueError(
+                    f"sequence {s.name!r} frame {i}: sparse frame {key} is missing in "
+                    f"{s.store_root}; sparsify the sequence before exporting"
+                )
+        for p in s.image_paths or ():
+            if p is not None and not p.is_file():
+                raise ValueError(f"sequence {s.name!r}: image {p} does not exist")
+
+
+def _plan(sequences: Sequence[ExportSequence], training: Path, class_name: str) -> list[_FrameJob]:
+    """One job per frame, ids in sequence order; creates the always-present folders."""
+    for sub in ("velodyne", "label_2", "calib"):
+        (training / sub).mkdir(parents=True)
+    jobs: list[_FrameJob] = []
+    for s in sequences:
+        images = s.image_paths or (None,) * len(s.frame_indices)
+        for i, labels, image in zip(s.frame_indices, s.labels, images, strict=True):
+            job = _FrameJob(
+                s.name, s.store_root, i, len(jobs), labels, s.calibration, image, training,
+                class_name,
+            )  # fmt: skip
+            jobs.append(job)
+    return jobs
+
+
+def _summaries(
+    sequences: Sequence[ExportSequence], counts: npt.NDArray[np.int64], val: set[str]
+) -> tuple[SequenceSummary, ...]:
+    """Per sequence its id range and counts; ``counts`` is (frames, 2) written, dropped."""
+    out, first = [], 0
+    for seq in sequences:
+        n = len(seq.frame_indices)
+        written, dropped = (int(v) for v in counts[first : first + n].sum(axis=0))
+        n_images = sum(p is not None for p in seq.image_paths or ())
+        split: Literal["train", "val"] = "val" if seq.name in val else "train"
+        out.append(
+            SequenceSummary(
+                seq.name, split, first, n, written, dropped, n_images, seq.frame_indices
+            )
+        )
+        first += n
+    return tuple(out)
+
+
+def export_kitti(
+    sequences: Sequence[ExportSequence],
+    out_dir: Path,
+    config: ExportConfig | None = None,
+    *,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> ExportManifest:
+    """Write a KITTI-style dataset of the sequences' sparse frames and labels into ``out_dir``.
+
+    Parameters
+    ----------
+    sequences : sequence of ExportSequence
+        At least one, distinct names; ids are assigned in this order.
+    out_dir : Path
+        Target directory; must not exist or be empty. Its parent is created if needed.
+    config : ExportConfig, default=ExportConfig()
+    executor : Executor, default=SerialExecutor()
+        Runs the per-frame writes (frame-parallel).
+    on_progress : callable of (done, total), optional
+        Called after each frame (see :class:`~pipeline.executor.Executor`).
+
+    Returns
+    -------
+    ExportManifest
+        What ``manifest.json`` says, with ``path=out_dir``.
+
+    Raises
+    ------
+    ValueError
+        ``out_dir`` exists and is not an empty directory; a sparse frame or image is missing or
+        unreadable (the message names the sequence and frame); invalid split settings. Nothing
+        is left behind on error.
+    """
+    config = ExportConfig() if config is None else config
+    out_dir = Path(out_dir).absolute()
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise ValueError(f"export directory {out_dir} exists and is not empty")
+    _check_inputs(sequences)
+    val = val_sequence_names([s.name for s in sequences], config)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.parent / f".{out_dir.name}.tmp-{secrets.token_hex(8)}"
+    tmp.mkdir()
+    try:
+        jobs = _plan(sequences, tmp / "training", config.class_name)
+        runner = SerialExecutor() if executor is None else executor
+        counts = np.array(runner.map(_export_frame, jobs, on_progress=on_progress), dtype=np.int64)
+        manifest = ExportManifest(out_dir, config, _summaries(sequences, counts, val))
+        (tmp / "ImageSets").mkdir()
+        for part in ("train", "val"):
+            ids = "".join(f"{i:06d}\n" for i in manifest.ids(part))
+            (tmp / "ImageSets" / f"{part}.txt").write_text(ids, encoding="utf-8")
+        text = json.dumps(manifest.to_json(), sort_keys=True, indent=2) + "\n"
+        (tmp / "manifest.json").write_text(text, encoding="utf-8")
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    fsync_dir(out_dir.parent)
+    return manifest

@@ -1,0 +1,394 @@
+"""Per-frame box labels from the clustered global map (paper section III-A, label generation).
+
+For every frame ``k`` and every tree cluster ``Z_i`` (world frame) the cluster is moved into the
+camera frame with ``T_camera_world = invert(T_world_camera_k)``, an axis-aligned box (yaw 0, axes
+of the camera frame: x forward, y left, z up) is fitted around it, and the box is kept only if the
+frame's own stereo points fall inside it. The paper's code had this visibility check commented
+out; here it is on (``min_points_inside=1``): a tree out of view or fully occluded gets no label.
+Boxes whose centre is farther than ``max_range_m`` in the camera's horizontal (x-y) plane, or that
+lie entirely behind the camera, are dropped too.
+
+The axis-aligned box of a rigidly transformed point set is the box of its transformed convex-hull
+vertices (a linear function takes its extremes at vertices), so :func:`prepare_clusters` reduces
+each cluster to its hull once and the per-frame work is tiny. Frame points are counted inside a box
+by sorting the frame's finite points by x once and testing only the x-slice of each box.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import ConvexHull, QhullError
+
+from pipeline.executor import Executor, ProgressCallback, SerialExecutor
+from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
+from pipeline.geometry.transforms import apply, check_transform, invert
+
+__all__ = [
+    "LABEL_COLUMNS",
+    "FrameLabel",
+    "LabelConfig",
+    "cluster_boxes",
+    "frame_labels",
+    "label_sequence",
+    "labels_from_array",
+    "labels_to_array",
+    "prepare_clusters",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Columns of :func:`labels_to_array`.
+LABEL_COLUMNS = (
+    "frame_index", "cluster_id", "x", "y", "z", "dx", "dy", "dz", "yaw", "points_inside",
+)  # fmt: skip
+_MIN_HULL_POINTS = 5  # below this a hull saves nothing (and Qhull needs 4 non-coplanar points)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """Which fitted boxes become labels.
+
+    Parameters
+    ----------
+    max_range_m : float, default=15.0
+        Largest distance (m) from the camera to the box centre, measured in the camera's
+        horizontal plane (``hypot(x, y)`` in the camera frame); farther boxes are dropped. The
+        paper trains on stereo points up to 15 m. ``math.inf`` keeps every range.
+    min_points_inside : int, default=1
+        Least number of the frame's own points inside the box for it to count as visible
+        (paper: at least one). 0 disables the visibility check.
+    """
+
+    max_range_m: float = 15.0
+    min_points_inside: int = 1
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_range_m, int | float) and self.max_range_m > 0):  # NaN too
+            raise ValueError(f"max_range_m must be > 0 (inf allowed), got {self.max_range_m!r}")
+        if not _is_int(self.min_points_inside) or self.min_points_inside < 0:
+            raise ValueError(
+                f"min_points_inside must be an integer >= 0, got {self.min_points_inside!r}"
+            )
+
+
+@dataclass(frozen=True)
+class FrameLabel:
+    """One tree's box in one frame.
+
+    Parameters
+    ----------
+    cluster_id : int
+        Id of the tree's cluster in the global map.
+    box : Box3D
+        Axis-aligned box (yaw 0) in the camera frame (x forward, y left, z up; m).
+    points_inside : int
+        Number of the frame's own stereo points inside ``box`` (boundary included), >= 0.
+    """
+
+    cluster_id: int
+    box: Box3D
+    points_inside: int
+
+    def __post_init__(self) -> None:
+        if not _is_int(self.cluster_id):
+            raise ValueError(f"cluster_id must be an int, got {self.cluster_id!r}")
+        if not isinstance(self.box, Box3D):
+            raise ValueError(f"box must be a Box3D, got {type(self.box).__name__}")
+        if not _is_int(self.points_inside) or self.points_inside < 0:
+            raise ValueError(f"points_inside must be an integer >= 0, got {self.points_inside!r}")
+        object.__setattr__(self, "cluster_id", int(self.cluster_id))
+        object.__setattr__(self, "points_inside", int(self.points_inside))
+
+
+def _hull_vertices(points: FloatArray) -> FloatArray:
+    """Convex-hull vertices of (n, 3) points; all points for small or degenerate (flat) sets."""
+    if len(points) < _MIN_HULL_POINTS:
+        return points.copy()
+    try:
+        hull = ConvexHull(points)
+    except (QhullError, ValueError):
+        return points.copy()
+    return np.ascontiguousarray(points[np.sort(hull.vertices)])
+
+
+def prepare_clusters(
+    points: npt.ArrayLike, labels: npt.ArrayLike, cluster_ids: Sequence[int]
+) -> dict[int, FloatArray]:
+    """Reduce each cluster of the global map to its convex-hull vertices.
+
+    Parameters
+    ----------
+    points : array-like of shape (N, 3)
+        Map points (m) in the world frame; non-finite rows are ignored.
+    labels : array-like of shape (N,), int
+        Cluster id per point (e.g. a cluster set's ``labels``; -1 = noise).
+    cluster_ids : sequence of int
+        The clusters to keep (distinct); each must own at least one finite point.
+
+    Returns
+    -------
+    dict of int to ndarray of shape (M_i, 3), float64
+        Per cluster id (in the given order) the hull vertices, world frame; all its points when
+        there are fewer than 5 or they are degenerate (coplanar, collinear). ``ValueError`` for
+        wrong shapes, repeated ids or a cluster without finite points.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    lab = np.asarray(labels)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    if lab.shape != (len(pts),) or not np.issubdtype(lab.dtype, np.integer):
+        raise ValueError(
+            f"labels must be integers of shape ({len(pts)},), got {lab.dtype} {lab.shape}"
+        )
+    if not all(_is_int(c) for c in cluster_ids) or len(set(cluster_ids)) != len(cluster_ids):
+        raise ValueError(f"cluster_ids must be distinct integers, got {list(cluster_ids)}")
+    ids = [int(c) for c in cluster_ids]
+    finite = np.all(np.isfinite(pts), axis=1)
+    pts, lab = pts[finite], lab[finite]
+    order = np.argsort(lab, kind="stable")
+    sorted_labels = lab[order]
+    out: dict[int, FloatArray] = {}
+    for cid in ids:
+        lo = int(np.searchsorted(sorted_labels, cid, side="left"))
+        hi = int(np.searchsorted(sorted_labels, cid, side="right"))
+        if hi <= lo:
+            raise ValueError(f"cluster {cid} has no finite points")
+        out[cid] = _hull_vertices(pts[order[lo:hi]])
+    return out
+
+
+def cluster_boxes(
+    hulls: Mapping[int, npt.ArrayLike], pose_world_camera: npt.ArrayLike
+) -> dict[int, Box3D]:
+    """Axis-aligned camera-frame box of every cluster for one camera pose.
+
+    Parameters
+    ----------
+    hulls : mapping of int to array-like of shape (M_i, 3)
+        World-frame hull vertices (or any points) per cluster id, as from
+        :func:`prepare_clusters`.
+    pose_world_camera : array-like of shape (4, 4)
+        ``T_world_camera`` of the frame.
+
+    Returns
+    -------
+    dict of int to Box3D
+        Per cluster id (ascending) the tightest box (yaw 0) around its points in the camera frame.
+    """
+    pose = check_transform(pose_world_camera, name="pose_world_camera")
+    camera_world = invert(pose)
+    boxes: dict[int, Box3D] = {}
+    for cid in sorted(hulls):
+        vertices = np.asarray(hulls[cid], dtype=np.float64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise ValueError(f"hull of cluster {cid} must have shape (M, 3), got {vertices.shape}")
+        boxes[int(cid)] = axis_aligned_from_points(apply(camera_world, vertices))
+    return boxes
+
+
+def _sorted_by_x(frame_points: npt.ArrayLike) -> FloatArray:
+    pts = np.asarray(frame_points)
+    if pts.shape[-1:] != (3,) or pts.ndim not in (2, 3):
+        raise ValueError(f"frame points must have shape (H, W, 3) or (N, 3), got {pts.shape}")
+    flat = pts.reshape(-1, 3).astype(np.float64)
+    flat = flat[np.all(np.isfinite(flat), axis=1)]
+    return flat[np.argsort(flat[:, 0], kind="stable")]
+
+
+def _count_inside(box: Box3D, by_x: FloatArray) -> int:
+    """Points of ``by_x`` (sorted by x) inside ``box``, exactly as :meth:`Box3D.contains`."""
+    half = box.dx / 2
+    slack = 1e-9 * (1.0 + abs(box.x) + half)  # a superset of the slice; contains() decides
+    lo = int(np.searchsorted(by_x[:, 0], box.x - half - slack, side="left"))
+    hi = int(np.searchsorted(by_x[:, 0], box.x + half + slack, side="right"))
+    return int(np.count_nonzero(box.contains(by_x[lo:hi]))) if hi > lo else 0
+
+
+def frame_labels(
+    hulls: Mapping[int, npt.ArrayLike],
+    pose_world_camera: npt.ArrayLike,
+    frame_points: npt.ArrayLike,
+    config: LabelConfig | None = None,
+) -> tuple[FrameLabel, ...]:
+    """The labels of one frame: visible clusters' axis-aligned boxes in the camera frame.
+
+    Parameters
+    ----------
+    hulls : mapping of int to array-like of shape (M_i, 3)
+        World-frame hull vertices per cluster id (:func:`prepare_clusters`).
+    pose_world_camera : array-like of shape (4, 4)
+        ``T_world_camera`` of the frame.
+    frame_points : array-like of shape (H, W, 3) or (N, 3)
+        The frame's stereo points (m) in the camera frame; NaN rows (no depth) are ignored.
+    config : LabelConfig, default=LabelConfig()
+
+    Returns
+    -------
+    tuple of FrameLabel
+        Ascending cluster id. A box is dropped when its centre's horizontal range
+        ``hypot(x, y)`` exceeds ``config.max_range_m``, when it lies entirely behind the camera
+        (every x <= 0), or when fewer than ``config.min_points_inside`` frame points are inside.
+    """
+    config = LabelConfig() if config is None else config
+    by_x = _sorted_by_x(frame_points)  # validates the frame; sorted once for every box
+    boxes = cluster_boxes(hulls, pose_world_camera).items()
+    in_front = [(c, b) for c, b in boxes if b.x + b.dx / 2 > 0]
+    near = [(c, b) for c, b in in_front if math.hypot(b.x, b.y) <= config.max_range_m]
+    counted = [FrameLabel(c, b, _count_inside(b, by_x)) for c, b in near]
+    return tuple(f for f in counted if f.points_inside >= config.min_points_inside)
+
+
+@dataclass(frozen=True)
+class _FrameTask:
+    index: int
+    pose: FloatArray
+    hulls: Mapping[int, FloatArray]
+    load_frame: Callable[[int], npt.NDArray[np.floating]]
+    config: LabelConfig
+
+
+def _run_frame(task: _FrameTask) -> tuple[FrameLabel, ...]:
+    if not task.hulls:  # nothing near this frame: skip loading it
+        return ()
+    return frame_labels(task.hulls, task.pose, task.load_frame(task.index), task.config)
+
+
+def _near(
+    hulls: Mapping[int, FloatArray], poses: FloatArray, max_range_m: float
+) -> list[dict[int, FloatArray]]:
+    """Per pose the clusters whose box centre can be within range: a cheap, exact superset.
+
+    Every vertex lies within ``r`` of its cluster's bounding-box centre ``p``, so each axis of the
+    camera-frame box centre lies within ``r`` of ``T p``; the range is at least
+    ``hypot(T p) - sqrt(2) r``.
+    """
+    if not hulls or math.isinf(max_range_m):
+        return [dict(hulls) for _ in poses]
+    ids = list(hulls)
+    lo = np.array([hulls[c].min(axis=0) for c in ids])
+    hi = np.array([hulls[c].max(axis=0) for c in ids])
+    centres = (lo + hi) / 2
+    reach = math.sqrt(2) * np.linalg.norm(hi - lo, axis=1) / 2 * (1 + 1e-9) + 1e-9
+    out = []
+    for pose in poses:
+        local = apply(invert(pose), centres)
+        keep = np.hypot(local[:, 0], local[:, 1]) - reach <= max_range_m
+        out.append({c: hulls[c] for c, k in zip(ids, keep, strict=True) if k})
+    return out
+
+
+def label_sequence(
+    hulls: Mapping[int, npt.ArrayLike],
+    poses: npt.ArrayLike,
+    load_frame: Callable[[int], npt.NDArray[np.floating]],
+    *,
+    config: LabelConfig | None = None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> tuple[tuple[FrameLabel, ...], ...]:
+    """:func:`frame_labels` for every frame of a sequence, frame-parallel.
+
+    Parameters
+    ----------
+    hulls : mapping of int to array-like of shape (M_i, 3)
+        World-frame hull vertices per cluster id (:func:`prepare_clusters`).
+    poses : array-like of shape (K, 4, 4)
+        ``T_world_camera`` per frame; frame ``k`` is ``load_frame(k)``.
+    load_frame : callable of int returning an array of shape (H, W, 3) or (N, 3)
+        Loads frame ``k``'s camera-frame points (NaN = no depth). Runs in the executor's workers,
+        so it must be picklable for a process pool (a module-level function or
+        :class:`pipeline.io.frames.StoredFrames`, its ``points`` method). Not called for a frame with no cluster within range.
+    config : LabelConfig, default=LabelConfig()
+    executor : Executor, default=SerialExecutor()
+    on_progress : callable of (done, total), optional
+        Called after each frame (see :class:`~pipeline.executor.Executor`).
+
+    Returns
+    -------
+    tuple of K tuples of FrameLabel, in frame order
+    """
+    config = LabelConfig() if config is None else config
+    pose_arr = np.asarray(poses, dtype=np.float64)
+    if pose_arr.ndim != 3 or pose_arr.shape[1:] != (4, 4):
+        raise ValueError(f"poses must have shape (K, 4, 4), got {pose_arr.shape}")
+    clean: dict[int, FloatArray] = {}
+    for cid, v in hulls.items():
+        arr = np.asarray(v, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) == 0:
+            raise ValueError(f"hull of cluster {cid} must have shape (M >= 1, 3), got {arr.shape}")
+        clean[int(cid)] = arr
+    for k, pose in enumerate(pose_arr):
+        check_transform(pose, name=f"pose of frame {k}")
+    near = _near(clean, pose_arr, config.max_range_m)
+    tasks = [_FrameTask(k, pose, near[k], load_frame, config) for k, pose in enumerate(pose_arr)]
+    runner = SerialExecutor() if executor is None else executor
+    return tuple(runner.map(_run_frame, tasks, on_progress=on_progress))
+
+
+def labels_to_array(per_frame: Sequence[Sequence[FrameLabel]]) -> FloatArray:
+    """Flatten per-frame labels into one array for the :class:`ArrayStore`.
+
+    Parameters
+    ----------
+    per_frame : sequence of sequences of FrameLabel
+        Labels of frame 0, 1, ... (as from :func:`label_sequence`).
+
+    Returns
+    -------
+    ndarray of shape (M, 10), float64
+        One row per label, columns :data:`LABEL_COLUMNS`: ``frame_index, cluster_id, x, y, z,
+        dx, dy, dz, yaw, points_inside`` (m, rad), in frame order then the given order.
+    """
+    rows = [
+        [float(k), float(label.cluster_id), *label.box.as_array(), float(label.points_inside)]
+        for k, labels in enumerate(per_frame)
+        for label in labels
+    ]
+    return np.array(rows, dtype=np.float64).reshape(-1, len(LABEL_COLUMNS))
+
+
+def labels_from_array(
+    array: npt.ArrayLike, n_frames: int | None = None
+) -> tuple[tuple[FrameLabel, ...], ...]:
+    """Inverse of :func:`labels_to_array`.
+
+    Parameters
+    ----------
+    array : array-like of shape (M, 10)
+        Rows as written by :func:`labels_to_array`.
+    n_frames : int, optional
+        Number of frames; default ``max(frame_index) + 1`` (0 for no rows). Give it to keep
+        trailing frames without labels.
+
+    Returns
+    -------
+    tuple of n_frames tuples of FrameLabel, each frame's rows in array order
+    """
+    arr = np.asarray(array, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != len(LABEL_COLUMNS):
+        raise ValueError(f"label array must have shape (M, {len(LABEL_COLUMNS)}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("label array contains NaN or inf")
+    for col in (0, 1, 9):
+        if np.any(arr[:, col] != np.round(arr[:, col])):
+            raise ValueError(f"label array column {LABEL_COLUMNS[col]} must hold integers")
+    if np.any(arr[:, 0] < 0):
+        raise ValueError("label array frame_index must be >= 0")
+    needed = int(arr[:, 0].max()) + 1 if len(arr) else 0
+    count = needed if n_frames is None else n_frames
+    if not _is_int(count) or count < needed:
+        raise ValueError(f"n_frames must be an integer >= {needed}, got {n_frames!r}")
+    frames: list[list[FrameLabel]] = [[] for _ in range(count)]
+    for row in arr:
+        box = Box3D.from_array(row[2:9])
+        frames[int(row[0])].append(FrameLabel(int(row[1]), box, int(row[9])))
+    return tuple(tuple(f) for f in frames)

@@ -1,0 +1,226 @@
+"""KITTI-style export: files, labels, split by sequence, determinism and atomicity."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.executor import ProcessPoolExecutor
+from pipeline.export import ExportConfig, ExportSequence, export_kitti, read_manifest
+from pipeline.geometry.boxes import Box3D, from_kitti
+from pipeline.io.arraystore import ArrayStore
+from pipeline.io.kitti import calib_from_intrinsics, read_calib_file, read_label_file, read_velodyne
+from pipeline.io.layout import frame_key
+from pipeline.io.sequence_records import Calibration
+from pipeline.labels import FrameLabel
+
+CALIB = Calibration(
+    fx_px=500.0, fy_px=500.0, cx_px=320.0, cy_px=240.0,
+    image_width_px=640, image_height_px=480, baseline_m=0.12,
+)  # fmt: skip
+OFF_IMAGE = Box3D(5.0, 50.0, 1.0, 0.3, 0.3, 4.0)  # far to the left: misses the image
+
+
+def sparse_frame(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([1, -5, -1, 0], [15, 5, 3, 1], (40 + seed, 4))
+    return pts.astype(np.float32)
+
+
+def make_sequence(
+    root: Path, name: str, indices: list[int], *, images: bool = False
+) -> ExportSequence:
+    store = ArrayStore(root / name)
+    labels = []
+    for k, i in enumerate(indices):
+        store.write_frame(i, sparse_frame(i), kind="sparse")
+        boxes = [
+            FrameLabel(10 + j, Box3D(4.0 + j + k, 1.0 - j, 1.5, 0.35, 0.4, 3.1), 5 + j)
+            for j in range(2)
+        ]
+        if k == 0:
+            boxes.append(FrameLabel(99, OFF_IMAGE, 3))
+        labels.append(tuple(boxes))
+    paths: tuple[Path | None, ...] | None = None
+    if images:
+        paths = tuple(
+            _png(root / f"{name}_{i}.png", i) if k % 2 == 0 else None for k, i in enumerate(indices)
+        )
+    return ExportSequence(name, store.root, CALIB, tuple(indices), tuple(labels), paths)
+
+
+def _png(path: Path, seed: int) -> Path:
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + bytes(np.random.default_rng(seed).integers(0, 256, 64, np.uint8))
+    )
+    return path
+
+
+@pytest.fixture
+def two(tmp_path: Path) -> list[ExportSequence]:
+    """walk_a: frames 0, 1, 2 (images on 0 and 2); walk_b: frames 5, 7 (no images)."""
+    return [
+        make_sequence(tmp_path / "stores", "walk_a", [0, 1, 2], images=True),
+        make_sequence(tmp_path / "stores", "walk_b", [5, 7]),
+    ]
+
+
+def tree(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+def leftovers(root: Path) -> list[str]:
+    """Temporary export directories anywhere below ``root``."""
+    return sorted(p.name for p in root.rglob("*") if ".tmp-" in p.name)
+
+
+def test_export_writes_frames_labels_calib_images_and_manifest(
+    tmp_path: Path, two: list[ExportSequence]
+) -> None:
+    out = tmp_path / "exports" / "set1"
+    progress: list[tuple[int, int]] = []
+    manifest = export_kitti(
+        two,
+        out,
+        ExportConfig(software_version="0.1.0"),
+        on_progress=lambda d, t: progress.append((d, t)),
+    )
+    assert progress[-1] == (5, 5)
+    training = out / "training"
+    ids = [f"{i:06d}" for i in range(5)]
+    assert sorted(p.stem for p in (training / "velodyne").iterdir()) == ids
+    assert sorted(p.stem for p in (training / "label_2").iterdir()) == ids
+    assert sorted(p.stem for p in (training / "calib").iterdir()) == ids
+    assert sorted(p.name for p in (training / "image_2").iterdir()) == ["000000.png", "000002.png"]
+    source = two[0].image_paths[2] if two[0].image_paths else None
+    assert source is not None
+    assert (training / "image_2" / "000002.png").read_bytes() == source.read_bytes()
+    # Velodyne = the sparse frames, in order; walk_b's frames 5 and 7 are ids 3 and 4.
+    for out_id, (seq, i) in enumerate([(0, 0), (0, 1), (0, 2), (1, 5), (1, 7)]):
+        np.testing.assert_array_equal(
+            read_velodyne(training / "velodyne" / f"{out_id:06d}.bin"), sparse_frame(i)
+        )
+        assert read_calib_file(training / "calib" / f"{out_id:06d}.txt") == calib_from_intrinsics(
+            500, 500, 320, 240, 0.12
+        )
+        written = read_label_file(training / "label_2" / f"{out_id:06d}.txt")
+        expected = [
+            f for f in two[seq].labels[two[seq].frame_indices.index(i)] if f.box != OFF_IMAGE
+        ]
+        assert len(written) == len(expected) == 2
+        for label, frame_label in zip(written, expected, strict=True):
+            assert label.type == "Tree"
+            np.testing.assert_allclose(
+                from_kitti(label.kitti_box).as_array()[:6],
+                frame_label.box.as_array()[:6],
+                atol=0.01,
+            )
+    # Manifest: counts per sequence, dropped boxes, split, id ranges.
+    assert manifest.path == out.absolute()
+    assert [(s.name, s.split, s.first_id, s.last_id) for s in manifest.sequences] == [
+        ("walk_a", "train", 0, 2), ("walk_b", "val", 3, 4),
+    ]  # fmt: skip
+    assert [(s.n_frames, s.n_labels, s.n_dropped, s.n_images) for s in manifest.sequences] == [
+        (3, 6, 1, 2), (2, 4, 1, 0),
+    ]  # fmt: skip
+    data = json.loads((out / "manifest.json").read_text())
+    totals = {"frames": 5, "labels": 10, "dropped_labels": 2, "images": 2}
+    assert data["totals"] == {**totals, "train_frames": 3, "val_frames": 2}
+    assert data["software_version"] == "0.1.0"
+    assert data["sequences"][1]["source_frames"] == [5, 7]
+    assert read_manifest(out) == manifest
+    assert (out / "ImageSets" / "train.txt").read_text() == "000000\n000001\n000002\n"
+    assert (out / "ImageSets" / "val.txt").read_text() == "000003\n000004\n"
+    assert leftovers(tmp_path) == []
+
+
+def split_of(out: Path) -> tuple[list[str], list[str]]:
+    sets = out / "ImageSets"
+    return (sets / "train.txt").read_text().split(), (sets / "val.txt").read_text().split()
+
+
+def test_split_puts_whole_sequences_into_val(tmp_path: Path, two: list[ExportSequence]) -> None:
+    export_kitti(two, tmp_path / "a", ExportConfig(val_sequences=("walk_a",)))
+    assert split_of(tmp_path / "a") == (["000003", "000004"], ["000000", "000001", "000002"])
+    # Default: the last ceil(0.2 * 2) = 1 sequence in name order, whatever the export order.
+    export_kitti(two[::-1], tmp_path / "b")
+    assert split_of(tmp_path / "b") == (["000002", "000003", "000004"], ["000000", "000001"])
+    export_kitti(two, tmp_path / "c", ExportConfig(split="all_train"))
+    assert split_of(tmp_path / "c") == ([f"{i:06d}" for i in range(5)], [])
+    export_kitti(two[:1], tmp_path / "d")  # one sequence only: all train
+    assert split_of(tmp_path / "d") == (["000000", "000001", "000002"], [])
+    with pytest.raises(ValueError, match="not among"):
+        export_kitti(two, tmp_path / "e", ExportConfig(val_sequences=("nope",)))
+    with pytest.raises(ValueError, match="by_sequence"):
+        ExportConfig(split="all_train", val_sequences=("walk_a",))
+    with pytest.raises(ValueError, match="val_fraction"):
+        ExportConfig(val_fraction=1.0)
+    assert not (tmp_path / "e").exists()
+
+
+def test_same_inputs_give_byte_identical_trees(tmp_path: Path, two: list[ExportSequence]) -> None:
+    export_kitti(two, tmp_path / "serial")
+    with ProcessPoolExecutor(2) as pool:
+        export_kitti(two, tmp_path / "pool", executor=pool)
+    serial, pool_tree = tree(tmp_path / "serial"), tree(tmp_path / "pool")
+    assert len(serial) == 5 * 3 + 2 + 3  # velodyne, label_2, calib; images; ImageSets x2, manifest
+    assert serial == pool_tree
+
+
+def test_refuses_a_non_empty_out_dir(tmp_path: Path, two: list[ExportSequence]) -> None:
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not empty"):
+        export_kitti(two, out)
+    assert tree(out) == {"keep.txt": b"mine"}
+    assert leftovers(tmp_path) == []
+    (out / "keep.txt").unlink()  # an empty directory is fine
+    assert export_kitti(two, out).path == out.absolute()
+
+
+def test_missing_sparse_frame_names_it_and_leaves_nothing(
+    tmp_path: Path, two: list[ExportSequence]
+) -> None:
+    ArrayStore(two[1].store_root).delete(frame_key("sparse", 7, "points"))
+    out = tmp_path / "exports" / "broken"
+    with pytest.raises(ValueError, match=r"'walk_b' frame 7.*sparsify"):
+        export_kitti(two, out)
+    assert not out.exists()
+    assert leftovers(tmp_path) == []
+
+
+def test_unreadable_sparse_frame_mid_export_cleans_up(
+    tmp_path: Path, two: list[ExportSequence]
+) -> None:
+    path = ArrayStore(two[1].store_root).path(frame_key("sparse", 5, "points"))
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF  # same size, wrong checksum
+    path.write_bytes(bytes(data))
+    out = tmp_path / "exports" / "corrupt"
+    with pytest.raises(ValueError, match=r"'walk_b' frame 5.*checksum"):
+        export_kitti(two, out)
+    assert not out.exists()
+    assert leftovers(tmp_path) == []
+
+
+def test_sequence_validation(tmp_path: Path, two: list[ExportSequence]) -> None:
+    seq = two[1]
+    with pytest.raises(ValueError, match="label tuples"):
+        ExportSequence("x", seq.store_root, CALIB, (5, 7), ((),))
+    with pytest.raises(ValueError, match="distinct"):
+        ExportSequence("x", seq.store_root, CALIB, (5, 5), ((), ()))
+    with pytest.raises(ValueError, match="PNG"):
+        ExportSequence("x", seq.store_root, CALIB, (5,), ((),), (tmp_path / "a.jpg",))
+    with pytest.raises(ValueError, match="distinct"):
+        export_kitti([seq, seq], tmp_path / "dup")
+    with pytest.raises(ValueError, match="does not exist"):
+        export_kitti(
+            [ExportSequence("x", seq.store_root, CALIB, (5,), ((),), (tmp_path / "a.png",))],
+            tmp_path / "o",
+        )

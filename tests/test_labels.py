@@ -1,0 +1,273 @@
+"""Per-frame labels: camera-frame boxes of map clusters, range and visibility checks."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pipeline.executor import ProcessPoolExecutor, SerialExecutor
+from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
+from pipeline.geometry.transforms import apply, invert
+from pipeline.io.arraystore import ArrayStore
+from pipeline.io.frames import StoredFrames
+from pipeline.labels import (
+    FrameLabel,
+    LabelConfig,
+    cluster_boxes,
+    frame_labels,
+    label_sequence,
+    labels_from_array,
+    labels_to_array,
+    prepare_clusters,
+)
+
+
+def trunk(x: float, y: float, z0: float = 0.0, height: float = 4.0) -> np.ndarray:
+    """Points on a vertical cylinder (radius 0.15 m) from z0 to z0 + height, world frame."""
+    angles = np.arange(16) * (2 * math.pi / 16)
+    heights = np.linspace(z0, z0 + height, 17)
+    a, h = np.meshgrid(angles, heights)
+    return np.column_stack([x + 0.15 * np.cos(a.ravel()), y + 0.15 * np.sin(a.ravel()), h.ravel()])
+
+
+def yaw_pose(yaw_deg: float, t: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
+    pose[:3, 3] = t
+    return pose
+
+
+def assert_box_close(a: Box3D, b: Box3D, atol: float = 1e-6) -> None:
+    np.testing.assert_allclose(a.as_array(), b.as_array(), atol=atol, rtol=0)
+
+
+def scene() -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """Cluster points per id: 1 the trunk at (5, 1), 2 an unseen tree, 3 a tree 20 m away."""
+    clusters = {1: trunk(5, 1), 2: trunk(8, -2), 3: trunk(20, 0)}
+    points = np.vstack(list(clusters.values()))
+    labels = np.concatenate([np.full(len(v), k) for k, v in clusters.items()])
+    return clusters, prepare_clusters(points, labels, [1, 2, 3])
+
+
+def frame_with(seen: np.ndarray, n_nan: int = 7) -> np.ndarray:
+    """A camera-frame (N, 3) float32 frame: ``seen`` points, far background and NaN rows."""
+    rng = np.random.default_rng(0)
+    background = np.column_stack(
+        [rng.uniform(30, 40, 50), rng.uniform(-5, 5, 50), rng.uniform(0, 3, 50)]
+    )
+    nan = np.full((n_nan, 3), np.nan)
+    return np.vstack([seen, background, nan]).astype(np.float32)
+
+
+def test_trunk_in_view_gets_its_exact_box_and_point_count() -> None:
+    clusters, hulls = scene()
+    # The stereo surface of the half facing the camera, a little inside the map's trunk (float32
+    # rounding would move points on the box's faces to either side), and two points on the faces.
+    axis = np.array([5.0, 1.0, 2.0])
+    surface = axis + 0.96 * (clusters[1] - axis)
+    near_side = np.vstack([surface[surface[:, 0] < 5], [[4.75, 1, 2], [5.5, 1, 2], [5, 1, 0]]])
+    frame = frame_with(near_side)
+    out = frame_labels(hulls, np.eye(4), frame)
+    assert [label.cluster_id for label in out] == [1]
+    box = out[0].box
+    assert_box_close(box, axis_aligned_from_points(clusters[1]))
+    np.testing.assert_allclose(
+        [box.x, box.y, box.z, box.dx, box.dy, box.dz], [5, 1, 2, 0.3, 0.3, 4]
+    )
+    assert box.yaw == 0.0
+    expected = int(box.contains(frame.astype(np.float64).reshape(-1, 3)).sum())
+    assert out[0].points_inside == expected == len(near_side) - 2  # 4.75 and 5.5 are outside
+    # An organized (H, W, 3) frame gives the same labels.
+    pad = np.full((-len(frame) % 4, 3), np.nan, np.float32)
+    grid = np.vstack([frame, pad]).reshape(-1, 4, 3)
+    assert frame_labels(hulls, np.eye(4), grid) == out
+
+
+def test_yawed_camera_gets_the_box_in_camera_coordinates() -> None:
+    clusters, hulls = scene()
+    pose = yaw_pose(90.0)  # looking along world +y; world (5, 1) is 1 m ahead, 5 m to the right
+    camera_world = invert(pose)
+    seen = apply(camera_world, clusters[1])
+    out = frame_labels(hulls, pose, frame_with(seen))
+    assert [label.cluster_id for label in out] == [1]
+    assert_box_close(out[0].box, axis_aligned_from_points(seen))
+    np.testing.assert_allclose(out[0].box.as_array(), [1, -5, 2, 0.3, 0.3, 4, 0], atol=1e-9)
+    # The camera moved: a translated, yawed pose.
+    pose = yaw_pose(-30.0, (2.0, 3.0, 0.5))
+    seen = apply(invert(pose), clusters[1])
+    out = frame_labels(hulls, pose, frame_with(seen))
+    assert_box_close(out[0].box, axis_aligned_from_points(seen))
+
+
+def test_unseen_far_and_behind_trees_get_no_label() -> None:
+    clusters, hulls = scene()
+    far = clusters[3]  # 20 m ahead, points of the frame on it
+    frame = frame_with(np.vstack([clusters[1], far]))
+    assert [label.cluster_id for label in frame_labels(hulls, np.eye(4), frame)] == [1]
+    wide = LabelConfig(max_range_m=25.0)
+    assert [label.cluster_id for label in frame_labels(hulls, np.eye(4), frame, wide)] == [1, 3]
+    # No visibility check: the unseen tree 2 is labelled too.
+    blind = LabelConfig(max_range_m=25.0, min_points_inside=0)
+    out = frame_labels(hulls, np.eye(4), frame, blind)
+    assert [(label.cluster_id, label.points_inside) for label in out][1] == (2, 0)
+    # Turned around: every tree is behind the camera, even with its points in the frame.
+    back = yaw_pose(180.0)
+    behind = apply(invert(back), np.vstack([clusters[1], far]))
+    assert frame_labels(hulls, back, frame_with(behind), blind) == ()
+    # Too few points: a stricter visibility threshold.
+    few = frame_with(clusters[1][:3])
+    assert frame_labels(hulls, np.eye(4), few, LabelConfig(min_points_inside=4)) == ()
+
+
+def test_range_is_horizontal() -> None:
+    high = trunk(14.0, 0.0, z0=4.0)  # centre (14, 0, 6): 15.2 m away in 3-D, 14 m horizontally
+    hulls = prepare_clusters(high, np.zeros(len(high), dtype=np.int64), [0])
+    out = frame_labels(hulls, np.eye(4), high.astype(np.float32))
+    assert len(out) == 1 and math.hypot(out[0].box.x, out[0].box.z) > 15.0
+
+
+def random_clusters(seed: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    rng = np.random.default_rng(seed)
+    parts, labels = [], []
+    sizes = [1, 2, 3, 4, 5, 40, 300, 2000]
+    for cid, n in enumerate(sizes):
+        centre = rng.uniform(-10, 10, 3)
+        parts.append(centre + rng.normal(0, [0.5, 0.5, 2.0], (n, 3)))
+        labels.append(np.full(n, cid * 3))
+    flat = rng.uniform(-1, 1, (50, 3))
+    flat[:, 2] = 1.5  # coplanar: Qhull cannot build a 3-D hull
+    parts.append(flat)
+    labels.append(np.full(50, 99))
+    ids = [cid * 3 for cid in range(len(sizes))] + [99]
+    return np.vstack(parts), np.concatenate(labels), ids
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hull_boxes_equal_brute_force_boxes(seed: int) -> None:
+    points, labels, ids = random_clusters(seed)
+    hulls = prepare_clusters(points, labels, ids)
+    assert len(hulls[18]) < 2000 / 4  # the hull of a big blob is a small fraction
+    for pose_seed in range(5):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.random(random_state=seed * 10 + pose_seed).as_matrix()
+        pose[:3, 3] = np.random.default_rng(pose_seed).uniform(-5, 5, 3)
+        boxes = cluster_boxes(hulls, pose)
+        assert list(boxes) == sorted(ids)
+        for cid in ids:
+            brute = axis_aligned_from_points(apply(invert(pose), points[labels == cid]))
+            assert_box_close(boxes[cid], brute, atol=1e-9)
+
+
+def test_point_count_matches_box_contains_on_boundaries() -> None:
+    rng = np.random.default_rng(3)
+    cluster = rng.uniform([2, -1, 0], [4, 1, 3], (200, 3))
+    hulls = prepare_clusters(cluster, np.zeros(200, dtype=np.int64), [0])
+    box = cluster_boxes(hulls, np.eye(4))[0]
+    # Frame points on the box's faces, corners and just outside, plus random ones.
+    lo, hi = cluster.min(axis=0), cluster.max(axis=0)
+    frame = np.vstack(
+        [rng.uniform(lo - 0.5, hi + 0.5, (3000, 3)), lo, hi, cluster, lo - 1e-7, hi + 1e-7]
+    )
+    out = frame_labels(hulls, np.eye(4), frame, LabelConfig(min_points_inside=0))
+    assert out[0].points_inside == int(box.contains(frame).sum())
+
+
+def test_prepare_clusters_errors() -> None:
+    pts = trunk(1, 1)
+    labels = np.zeros(len(pts), dtype=np.int64)
+    with pytest.raises(ValueError, match="cluster 5 has no finite points"):
+        prepare_clusters(pts, labels, [0, 5])
+    with pytest.raises(ValueError, match="distinct"):
+        prepare_clusters(pts, labels, [0, 0])
+    with pytest.raises(ValueError, match="labels must be integers"):
+        prepare_clusters(pts, labels.astype(float), [0])
+    with pytest.raises(ValueError, match="max_range_m"):
+        LabelConfig(max_range_m=float("nan"))
+    with pytest.raises(ValueError, match="min_points_inside"):
+        LabelConfig(min_points_inside=-1)
+
+
+def test_labels_array_round_trip() -> None:
+    per_frame = (
+        (
+            FrameLabel(3, Box3D(1, 2, 3, 0.3, 0.4, 5), 17),
+            FrameLabel(8, Box3D(4, -1, 2, 1, 1, 4), 1),
+        ),
+        (),
+        (FrameLabel(3, Box3D(1.5, 2, 3, 0.3, 0.4, 5), 9),),
+        (),
+    )
+    arr = labels_to_array(per_frame)
+    assert arr.shape == (3, 10) and arr.dtype == np.float64
+    assert arr[:, 0].tolist() == [0, 0, 2]
+    assert labels_from_array(arr, n_frames=4) == per_frame
+    assert labels_from_array(arr) == per_frame[:3]
+    assert labels_to_array(()).shape == (0, 10)
+    assert labels_from_array(np.zeros((0, 10))) == ()
+    with pytest.raises(ValueError, match="n_frames"):
+        labels_from_array(arr, n_frames=2)
+    with pytest.raises(ValueError, match="shape"):
+        labels_from_array(np.zeros((2, 9)))
+
+
+def walk(n: int) -> np.ndarray:
+    """Poses along world x with some yaw and a little pitch and roll."""
+    poses = []
+    for k in range(n):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_euler("zyx", [10 * k - 20, 3 * (k % 3), -2], True).as_matrix()
+        pose[:3, 3] = [k * 1.5 - 4, 0.3 * k, 1.0]
+        poses.append(pose)
+    return np.array(poses)
+
+
+def test_label_sequence_serial_and_pool_agree(tmp_path: Path) -> None:
+    clusters, hulls = scene()
+    everything = np.vstack(list(clusters.values()))
+    poses = walk(6)
+    store = ArrayStore(tmp_path / "seq")
+    for k, pose in enumerate(poses):
+        seen = apply(invert(pose), everything[(everything[:, 2] > 1) | (everything[:, 1] > 0)])
+        store.write_frame(k, frame_with(seen))
+    loader = StoredFrames(str(store.root)).points
+    progress: list[tuple[int, int]] = []
+    serial = label_sequence(
+        hulls,
+        poses,
+        loader,
+        executor=SerialExecutor(),
+        on_progress=lambda d, t: progress.append((d, t)),
+    )
+    assert progress[-1] == (6, 6)
+    assert sum(len(f) for f in serial) > 0
+    for k, pose in enumerate(poses):  # the range pre-filter changes nothing
+        assert serial[k] == frame_labels(hulls, pose, loader(k))
+    with ProcessPoolExecutor(2) as pool:
+        parallel = label_sequence(hulls, poses, loader, executor=pool)
+    assert parallel == serial
+    with pytest.raises(ValueError, match="poses"):
+        label_sequence(hulls, poses[0], loader)
+
+
+def refuse_to_load(index: int) -> np.ndarray:
+    raise AssertionError(f"frame {index} loaded although no tree is within range")
+
+
+def test_frames_with_no_tree_in_range_are_not_loaded() -> None:
+    _, hulls = scene()
+    far_away = np.array([yaw_pose(0.0, (-60.0, 0.0, 0.0)), yaw_pose(45.0, (0.0, 80.0, 0.0))])
+    assert label_sequence(hulls, far_away, refuse_to_load) == ((), ())
+    # Just beyond the pre-filter's reach the frame is loaded and the exact test decides.
+    edge = np.array([yaw_pose(0.0, (-11.0, 0.0, 0.0))])  # tree 1 centre 16.03 m away
+    loaded: list[int] = []
+
+    def load(k: int) -> np.ndarray:
+        loaded.append(k)
+        return trunk(5, 1) - [-11.0, 0.0, 0.0]
+
+    assert label_sequence(hulls, edge, load) == ((),)
+    assert loaded == [0]
