@@ -247,3 +247,35 @@ def sparsify(
         grey = rgb.reshape(-1, 3)[kept].astype(np.float64).mean(axis=1) / 255.0
         out[:, 3] = grey.astype(np.float32)
     return out
+
+
+@dataclass(frozen=True)
+class StoredFrameSparsifier:
+    """Sparsify frame ``i`` of an array store into ``sparse/NNNNNN.points`` (picklable task).
+
+    ``fx_px`` and ``image_width_px`` give the camera's horizontal field of view; colours, when
+    stored, become the intensity column.
+    """
+
+    store_root: str
+    config: SparsifyConfig
+    fx_px: float | None = None
+    image_width_px: int | None = None
+
+    def __call__(self, index: int) -> int:
+        from pipeline.io.arraystore import ArrayStore
+        from pipeline.io.layout import frame_key
+
+        store = ArrayStore(self.store_root)
+        points = np.asarray(store.read(frame_key("frames", index, "points")))
+        colors_key = frame_key("frames", index, "colors")
+        colors = np.asarray(store.read(colors_key)) if store.exists(colors_key) else None
+        sparse = sparsify(
+            points,
+            config=self.config,
+            fx_px=self.fx_px,
+            image_width_px=self.image_width_px,
+            colors=colors,
+        )
+        store.write_frame(index, sparse, kind="sparse")
+        return len(sparse)

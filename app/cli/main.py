@@ -27,6 +27,9 @@ app.command("simulate")(simulate_cmd.simulate)
 app.command("fuse")(pipeline_cmd.fuse)
 app.command("cluster")(pipeline_cmd.cluster)
 app.command("review")(pipeline_cmd.review)
+app.command("labels")(pipeline_cmd.labels)
+app.command("sparsify")(pipeline_cmd.sparsify)
+app.command("export")(pipeline_cmd.export)
 
 
 def _version(value: bool) -> None:

@@ -1,9 +1,10 @@
-"""``arborist fuse / cluster / review``: the pipeline stages from the command line."""
+"""``arborist fuse / cluster / review / labels / sparsify / export``: the pipeline stages."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -15,6 +16,8 @@ from app.db.engine import session_scope
 from app.jobs.executors import make_executor
 from app.runtime import Runtime
 from app.services import clustering as clustering_service
+from app.services import exports as export_service
+from app.services import labeling as labeling_service
 from app.services import mapping as mapping_service
 from app.services import review as review_service
 from app.services import sequences as sequence_service
@@ -137,3 +140,106 @@ def review(
             fail(f"sequence {name!r} has no cluster run yet; run `arborist cluster {name}`")
         accepted = review_service.accept_all_proposed(session, cluster_set_id=run.id, actor_id=None)
     typer.echo(f"accepted {accepted} proposed clusters of run {run.id}")
+
+
+def labels(
+    name: Name,
+    max_range_m: Annotated[float, typer.Option(help="Horizontal range limit, metres.")] = 15.0,
+    min_points_inside: Annotated[
+        int, typer.Option(help="Frame points a box must contain (0 turns the check off).")
+    ] = 1,
+    require_review: Annotated[
+        bool, typer.Option("--require-review", help="Refuse unless the review is complete.")
+    ] = False,
+) -> None:
+    """Per-frame labels from the accepted clusters of the latest run."""
+    params = labeling_service.LabelParams(
+        max_range_m=max_range_m,
+        min_points_inside=min_points_inside,
+        require_review_complete=require_review,
+    )
+    with _session() as (runtime, session), _bar(f"labels {name}") as progress:
+        executor = make_executor(runtime.settings)
+        try:
+            sequence = sequence_service.get_sequence_by_name(session, name=name)
+            label_set = labeling_service.generate_labels(
+                session,
+                data_dir=runtime.settings.data_dir,
+                sequence_id=sequence.id or 0,
+                params=params,
+                actor_id=None,
+                executor=executor,
+                on_progress=progress,
+            )
+        finally:
+            executor.close()
+    typer.echo(
+        f"labels of {name}: {label_set.box_count} boxes in {label_set.labeled_frame_count} of "
+        f"{label_set.frame_count} frames"
+    )
+
+
+def sparsify(
+    name: Name,
+    lines: Annotated[int, typer.Option(help="Scan lines.")] = 128,
+    azimuth_bins: Annotated[int, typer.Option(help="Azimuth cells over the view.")] = 512,
+) -> None:
+    """Sparsify every frame to pseudo-lidar scan lines (-35..+35 degrees)."""
+    params = labeling_service.SparsifyParams(n_lines=lines, n_azimuth_bins=azimuth_bins)
+    with _session() as (runtime, session), _bar(f"sparsify {name}") as progress:
+        executor = make_executor(runtime.settings)
+        try:
+            sequence = sequence_service.get_sequence_by_name(session, name=name)
+            total = labeling_service.sparsify_sequence(
+                session,
+                data_dir=runtime.settings.data_dir,
+                sequence_id=sequence.id or 0,
+                params=params,
+                actor_id=None,
+                executor=executor,
+                on_progress=progress,
+            )
+        finally:
+            executor.close()
+    typer.echo(f"sparsified {name}: {total} points in {sequence.frame_count} frames")
+
+
+def export(
+    names: Annotated[list[str], typer.Argument(help="Sequence names, in output order.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (must not exist).")],
+    dataset_name: Annotated[
+        str | None, typer.Option("--dataset-name", help="Default: the folder's name.")
+    ] = None,
+    val: Annotated[
+        list[str] | None, typer.Option("--val", help="Sequences for validation (repeatable).")
+    ] = None,
+    all_train: Annotated[bool, typer.Option("--all-train", help="No validation split.")] = False,
+) -> None:
+    """Export sequences as a KITTI-style training set (split by sequence)."""
+    try:
+        params = export_service.ExportParams(
+            name=dataset_name or out.name,
+            sequences=names,
+            split="all_train" if all_train else "by_sequence",
+            val_sequences=val or [],
+            out_dir=str(out),
+        )
+    except ValueError as exc:
+        fail(str(exc), code=2)
+    with _session() as (runtime, session), _bar("export") as progress:
+        executor = make_executor(runtime.settings)
+        try:
+            dataset = export_service.export_dataset(
+                session,
+                data_dir=runtime.settings.data_dir,
+                params=params,
+                actor_id=None,
+                executor=executor,
+                on_progress=progress,
+            )
+        finally:
+            executor.close()
+    typer.echo(
+        f"exported {dataset.name}: {dataset.frame_count} frames, {dataset.label_count} labels "
+        f"to {out}"
+    )

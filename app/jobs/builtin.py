@@ -29,6 +29,8 @@ class IngestParams(BaseModel):
 def register_builtin() -> None:
     """Register every built-in kind (idempotent)."""
     from app.services.clustering import ClusterJobParams
+    from app.services.exports import ExportParams
+    from app.services.labeling import LabelJobParams, SparsifyJobParams
     from app.services.mapping import FuseJobParams
 
     register(
@@ -47,6 +49,33 @@ def register_builtin() -> None:
             handler="app.jobs.handlers.pipeline:cluster",
             required_role=Role.lead,
             description="Remove the ground and cluster the map into tree candidates (new run).",
+        )
+    )
+    register(
+        JobKind(
+            name="labels.generate",
+            params_model=LabelJobParams,
+            handler="app.jobs.handlers.pipeline:labels",
+            required_role=Role.lead,
+            description="Per-frame boxes of the accepted clusters, with the visibility check.",
+        )
+    )
+    register(
+        JobKind(
+            name="frames.sparsify",
+            params_model=SparsifyJobParams,
+            handler="app.jobs.handlers.pipeline:sparsify",
+            required_role=Role.lead,
+            description="Sparsify every frame to 128 pseudo-lidar scan lines.",
+        )
+    )
+    register(
+        JobKind(
+            name="dataset.export",
+            params_model=ExportParams,
+            handler="app.jobs.handlers.pipeline:export",
+            required_role=Role.lead,
+            description="Export labeled, sparsified sequences as a KITTI-style training set.",
         )
     )
     register(

@@ -281,3 +281,13 @@ class ClusterJobParams(BaseModel):
 
     sequence_id: int = Field(ge=1)
     cluster: ClusterParams = Field(default_factory=ClusterParams)
+
+
+def list_cluster_sets(session: Session, *, sequence_id: int) -> list[ClusterSet]:
+    return list(
+        session.exec(
+            select(ClusterSet)
+            .where(ClusterSet.sequence_id == sequence_id)
+            .order_by(col(ClusterSet.id))
+        )
+    )

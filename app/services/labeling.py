@@ -1,0 +1,202 @@
+"""Per-frame labels from a reviewed cluster run, and sparse pseudo-lidar frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from sqlmodel import Session, col, select
+
+from app.models import ClusterStatus, LabelSet, Sequence, utcnow
+from app.services import audit
+from app.services.clustering import latest_cluster_set, list_clusters
+from app.services.errors import InvalidInput, NotFound
+from app.services.sequences import get_sequence
+from app.services.storage import ProgressCallback, sequence_store, storage_errors
+from pipeline.executor import Executor, SerialExecutor
+from pipeline.io.frames import StoredFrames
+from pipeline.io.layout import MAP_POINTS_KEY, POSES_KEY, clusterset_labels_key, label_set_key
+from pipeline.labels import LabelConfig, label_sequence, labels_to_array, prepare_clusters
+from pipeline.sparsify import SparsifyConfig, StoredFrameSparsifier
+
+
+class LabelParams(BaseModel):
+    """Typed parameters of ``labels.generate``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_range_m: float = Field(default=15.0, gt=0, description="Horizontal range limit, metres.")
+    min_points_inside: int = Field(default=1, ge=0, description="Visibility check (0: off).")
+    require_review_complete: bool = False
+
+
+class SparsifyParams(BaseModel):
+    """Typed parameters of ``frames.sparsify`` (defaults: the paper's 128 lines, -35..+35 deg)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    n_lines: int = Field(default=128, ge=1, le=4096)
+    min_elevation_deg: float = -35.0
+    max_elevation_deg: float = 35.0
+    n_azimuth_bins: int | None = Field(default=512, ge=1)
+    max_range_m: float | None = Field(default=None, gt=0)
+
+
+def latest_label_set(session: Session, *, sequence_id: int) -> LabelSet | None:
+    return session.exec(
+        select(LabelSet)
+        .where(LabelSet.sequence_id == sequence_id)
+        .order_by(col(LabelSet.id).desc())
+        .limit(1)
+    ).first()
+
+
+def generate_labels(
+    session: Session,
+    *,
+    data_dir: Path,
+    sequence_id: int,
+    params: LabelParams,
+    actor_id: int | None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+    job_id: int | None = None,
+) -> LabelSet:
+    """Label every frame with the accepted clusters of the latest run. Commits."""
+    sequence = get_sequence(session, sequence_id=sequence_id)
+    if params.require_review_complete and not sequence.review_complete:
+        raise InvalidInput(f"the review of {sequence.name!r} is not marked complete")
+    run = latest_cluster_set(session, sequence_id=sequence_id)
+    if run is None or run.id is None:
+        raise InvalidInput(f"sequence {sequence.name!r} has no cluster run; run `arborist cluster`")
+    if run.params.get("map_sha256") != sequence.map_params.get("sha256"):
+        raise InvalidInput(
+            f"the map of {sequence.name!r} changed after cluster run {run.id}; cluster it again"
+        )
+    accepted = [c for c in list_clusters(session, cluster_set_id=run.id)
+                if c.status == ClusterStatus.accepted]  # fmt: skip
+    if not accepted:
+        raise InvalidInput(f"cluster run {run.id} has no accepted clusters; review it first")
+    store = sequence_store(data_dir, sequence)
+    with storage_errors():
+        points = np.asarray(store.read(MAP_POINTS_KEY), dtype=np.float64)
+        labels = np.asarray(store.read(clusterset_labels_key(run.id)))
+        poses = np.asarray(store.read(POSES_KEY))
+    by_label = {c.label: c for c in accepted}
+    hulls = prepare_clusters(points, labels, sorted(by_label))
+    config = LabelConfig(max_range_m=params.max_range_m, min_points_inside=params.min_points_inside)
+    with storage_errors():
+        per_frame = label_sequence(
+            hulls,
+            poses,
+            StoredFrames(str(store.root)).points,
+            config=config,
+            executor=executor,
+            on_progress=on_progress,
+        )
+    boxes = labels_to_array(per_frame)
+    if len(boxes):  # cluster labels -> database ids
+        boxes[:, 1] = [by_label[int(lab)].id for lab in boxes[:, 1]]
+    label_set = LabelSet(
+        sequence_id=sequence_id,
+        cluster_set_id=run.id,
+        params=params.model_dump(),
+        frame_count=len(per_frame),
+        labeled_frame_count=sum(1 for f in per_frame if f),
+        box_count=len(boxes),
+        job_id=job_id,
+    )
+    session.add(label_set)
+    session.flush()
+    if label_set.id is None:
+        raise RuntimeError("label set without id")
+    key = label_set_key(label_set.id)
+    try:
+        with storage_errors():
+            store.write(key, np.ascontiguousarray(boxes, dtype=np.float64))
+        audit.record(
+            session,
+            user_id=actor_id,
+            action="labels.generate",
+            object_type="label_set",
+            object_id=label_set.id,
+            after={"boxes": len(boxes), "frames": label_set.labeled_frame_count},
+        )
+        session.commit()
+    except BaseException:
+        session.rollback()
+        store.delete(key, missing_ok=True)
+        raise
+    session.refresh(label_set)
+    return label_set
+
+
+def sparsify_sequence(
+    session: Session,
+    *,
+    data_dir: Path,
+    sequence_id: int,
+    params: SparsifyParams,
+    actor_id: int | None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> int:
+    """Write ``sparse/NNNNNN.points`` for every frame; returns the total sparse point count."""
+    sequence = get_sequence(session, sequence_id=sequence_id)
+    store = sequence_store(data_dir, sequence)
+    try:
+        config = SparsifyConfig(
+            n_lines=params.n_lines,
+            min_elevation_deg=params.min_elevation_deg,
+            max_elevation_deg=params.max_elevation_deg,
+            n_azimuth_bins=params.n_azimuth_bins,
+            max_range_m=params.max_range_m,
+        )
+    except ValueError as exc:
+        raise InvalidInput(str(exc)) from exc
+    calib = sequence.calibration
+    task = StoredFrameSparsifier(
+        str(store.root),
+        config,
+        fx_px=calib.get("fx"),
+        image_width_px=calib.get("image_width"),
+    )
+    with storage_errors():
+        counts = (executor or SerialExecutor()).map(
+            task, list(range(sequence.frame_count)), on_progress=on_progress
+        )
+    total = int(sum(counts))
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="sequence.sparsify",
+        object_type="sequence",
+        object_id=sequence_id,
+        after={**params.model_dump(), "points": total},
+    )
+    sequence.updated_at = utcnow()
+    session.add(sequence)
+    session.commit()
+    return total
+
+
+def require_label_set(session: Session, *, sequence: Sequence) -> LabelSet:
+    label_set = latest_label_set(session, sequence_id=sequence.id or 0)
+    if label_set is None:
+        raise NotFound(f"sequence {sequence.name!r} has no labels; run `arborist labels` first")
+    return label_set
+
+
+class LabelJobParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sequence_id: int = Field(ge=1)
+    labels: LabelParams = Field(default_factory=LabelParams)
+
+
+class SparsifyJobParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sequence_id: int = Field(ge=1)
+    sparsify: SparsifyParams = Field(default_factory=SparsifyParams)

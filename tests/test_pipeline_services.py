@@ -1,0 +1,201 @@
+"""The pipeline stages as services on a small simulated plot: cluster, review, labels, export."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from sqlmodel import Session
+
+from app.models import ClusterStatus, Role
+from app.runtime import Runtime
+from app.services import clustering, exports, labeling, mapping, review
+from app.services.errors import Conflict, InvalidInput, PermissionDenied
+from pipeline.io.kitti import read_label_file, read_velodyne
+from tests.conftest import bearer
+from tests.support.pipeline import clustered, simulated_sequence
+
+SMALL = {"min_cluster_points": 300}
+
+
+def _statuses(session: Session, run_id: int) -> dict[int, ClusterStatus]:
+    return {c.id or 0: c.status for c in clustering.list_clusters(session, cluster_set_id=run_id)}
+
+
+def test_cluster_review_labels_sparsify_export(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    data_dir = runtime.settings.data_dir
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    assert sequence.map_point_count > 10_000
+    run = clustered(runtime, session, sequence, **SMALL)
+    proposed = [c for c in clustering.list_clusters(session, cluster_set_id=run.id or 0)
+                if c.status == ClusterStatus.proposed]  # fmt: skip
+    assert len(proposed) >= 2
+    assert all(c.box_dz > 1.0 for c in proposed)
+    with pytest.raises(InvalidInput, match="no accepted clusters"):
+        labeling.generate_labels(
+            session, data_dir=data_dir, sequence_id=sequence.id or 0,
+            params=labeling.LabelParams(), actor_id=None,
+        )  # fmt: skip
+    accepted = review.accept_all_proposed(session, cluster_set_id=run.id or 0, actor_id=None)
+    assert accepted == len(proposed)
+    label_set = labeling.generate_labels(
+        session, data_dir=data_dir, sequence_id=sequence.id or 0,
+        params=labeling.LabelParams(), actor_id=None,
+    )  # fmt: skip
+    assert label_set.box_count > 0
+    assert label_set.frame_count == sequence.frame_count
+    total = labeling.sparsify_sequence(
+        session, data_dir=data_dir, sequence_id=sequence.id or 0,
+        params=labeling.SparsifyParams(), actor_id=None,
+    )  # fmt: skip
+    assert total > 0
+    out = tmp_path / "export"
+    params = exports.ExportParams(name="ds1", sequences=[sequence.name], out_dir=str(out))
+    dataset = exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
+    assert dataset.frame_count == sequence.frame_count
+    velodyne = sorted((out / "training" / "velodyne").glob("*.bin"))
+    assert len(velodyne) == sequence.frame_count
+    assert read_velodyne(velodyne[0]).shape[1] == 4
+    n_lines = sum(len(read_label_file(p)) for p in (out / "training" / "label_2").glob("*.txt"))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert n_lines == dataset.label_count == manifest["totals"]["labels"]
+    assert n_lines + manifest["totals"]["dropped_labels"] == label_set.box_count
+    with pytest.raises(Conflict, match="'ds1' already exists"):
+        exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
+
+
+def test_stale_labels_and_changed_map_are_refused(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    data_dir = runtime.settings.data_dir
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    run = clustered(runtime, session, sequence, **SMALL)
+    clusters = clustering.list_clusters(session, cluster_set_id=run.id or 0)
+    review.accept_all_proposed(session, cluster_set_id=run.id or 0, actor_id=None)
+    labeling.generate_labels(
+        session, data_dir=data_dir, sequence_id=sequence.id or 0,
+        params=labeling.LabelParams(), actor_id=None,
+    )  # fmt: skip
+    labeling.sparsify_sequence(
+        session, data_dir=data_dir, sequence_id=sequence.id or 0,
+        params=labeling.SparsifyParams(), actor_id=None,
+    )  # fmt: skip
+    first = clusters[0]
+    session.refresh(first)
+    review.apply_action(
+        session, cluster_id=first.id or 0, action=review.ReviewAction.delete,
+        version=first.version, actor_id=None, actor_role=Role.annotator,
+    )  # fmt: skip
+    params = exports.ExportParams(name="ds", sequences=[sequence.name], out_dir=str(tmp_path / "x"))
+    with pytest.raises(InvalidInput, match="reviewed after its labels"):
+        exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
+    assert not (tmp_path / "x").exists()
+    mapping.fuse_sequence(
+        session, data_dir=data_dir, sequence_id=sequence.id or 0,
+        params=mapping.FuseParams(max_range_m=5.0), actor_id=None,
+    )  # fmt: skip
+    with pytest.raises(InvalidInput, match="map of 'plot' changed"):
+        labeling.generate_labels(
+            session, data_dir=data_dir, sequence_id=sequence.id or 0,
+            params=labeling.LabelParams(), actor_id=None,
+        )  # fmt: skip
+
+
+def test_review_actions_versions_and_roles(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    run = clustered(runtime, session, sequence, **SMALL)
+    rows = clustering.list_clusters(session, cluster_set_id=run.id or 0)
+    target = next(c for c in rows if c.status == ClusterStatus.proposed)
+    cid, v = target.id or 0, target.version
+    with pytest.raises(PermissionDenied):
+        review.apply_action(session, cluster_id=cid, action=review.ReviewAction.accept,
+                            version=v, actor_id=None, actor_role=Role.viewer)  # fmt: skip
+    accepted = review.apply_action(session, cluster_id=cid, action=review.ReviewAction.accept,
+                                   version=v, actor_id=None, actor_role=Role.annotator)  # fmt: skip
+    assert (accepted.status, accepted.version) == (ClusterStatus.accepted, v + 1)
+    assert accepted.reviewed_at is not None
+    with pytest.raises(Conflict) as stale:
+        review.apply_action(session, cluster_id=cid, action=review.ReviewAction.delete,
+                            version=v, actor_id=None, actor_role=Role.annotator)  # fmt: skip
+    assert stale.value.current is not None
+    assert stale.value.current["status"] == "accepted"
+    assert stale.value.current["version"] == v + 1
+    with pytest.raises(Conflict, match="cannot promote a cluster that is accepted"):
+        review.apply_action(session, cluster_id=cid, action=review.ReviewAction.promote,
+                            version=v + 1, actor_id=None, actor_role=Role.annotator)  # fmt: skip
+    deleted = review.apply_action(session, cluster_id=cid, action=review.ReviewAction.delete,
+                                  version=v + 1, actor_id=None, actor_role=Role.annotator)  # fmt: skip
+    restored = review.apply_action(session, cluster_id=cid, action=review.ReviewAction.restore,
+                                   version=deleted.version, actor_id=None,
+                                   actor_role=Role.annotator)  # fmt: skip
+    assert restored.status == ClusterStatus.proposed
+    candidates = [c for c in rows if c.status == ClusterStatus.candidate]
+    if candidates:
+        c = candidates[0]
+        promoted = review.apply_action(session, cluster_id=c.id or 0,
+                                       action=review.ReviewAction.promote, version=c.version,
+                                       actor_id=None, actor_role=Role.annotator)  # fmt: skip
+        assert promoted.status == ClusterStatus.accepted
+        back = review.apply_action(session, cluster_id=c.id or 0,
+                                   action=review.ReviewAction.restore, version=promoted.version,
+                                   actor_id=None, actor_role=Role.annotator)  # fmt: skip
+        assert back.status == ClusterStatus.candidate
+
+
+def test_reclustering_carries_review_over(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    first = clustered(runtime, session, sequence, **SMALL)
+    rows = [c for c in clustering.list_clusters(session, cluster_set_id=first.id or 0)
+            if c.status == ClusterStatus.proposed]  # fmt: skip
+    keep, drop = rows[0], rows[1]
+    for row, action in ((keep, review.ReviewAction.accept), (drop, review.ReviewAction.delete)):
+        review.apply_action(session, cluster_id=row.id or 0, action=action, version=row.version,
+                            actor_id=None, actor_role=Role.annotator)  # fmt: skip
+    before = _statuses(session, first.id or 0)
+    second = clustered(runtime, session, sequence, **SMALL, ground="terrain")
+    assert second.parent_id == first.id
+    assert _statuses(session, first.id or 0) == before  # the old run is untouched
+    new = clustering.list_clusters(session, cluster_set_id=second.id or 0)
+    carried = {c.carried_from_id: c.status for c in new if c.carried_from_id is not None}
+    assert carried == {keep.id: ClusterStatus.accepted, drop.id: ClusterStatus.deleted}
+
+
+def test_cluster_api(client: TestClient, users: dict[Role, object], tmp_path: Path) -> None:
+    runtime: Runtime = client.app.state.runtime  # type: ignore[attr-defined]
+    from app.db.engine import session_scope
+
+    with session_scope(runtime.engine) as session:
+        sequence, _ = simulated_sequence(runtime, session, tmp_path)
+        run = clustered(runtime, session, sequence, **SMALL)
+    annotator, viewer = bearer(client, "annotator"), bearer(client, "viewer")
+    client.cookies.clear()
+    listing = client.get(f"/api/sequences/{sequence.id}/clusters", headers=viewer).json()
+    assert listing["count"] == run.cluster_count
+    first = next(c for c in listing["data"] if c["status"] == "proposed")
+    assert set(first["box"]) == {"cx", "cy", "cz", "dx", "dy", "dz", "yaw"}
+    url = f"/api/clusters/{first['id']}/actions"
+    denied = client.post(url, json={"action": "accept", "version": first["version"]},
+                         headers=viewer)  # fmt: skip
+    assert denied.status_code == 403
+    ok = client.post(url, json={"action": "accept", "version": first["version"]},
+                     headers=annotator)  # fmt: skip
+    assert ok.status_code == 200
+    assert ok.json()["status"] == "accepted"
+    stale = client.post(url, json={"action": "delete", "version": first["version"]},
+                        headers=annotator)  # fmt: skip
+    assert stale.status_code == 409
+    assert stale.json()["current"]["version"] == first["version"] + 1
+    bad = client.post(url, json={"action": "explode", "version": 1}, headers=annotator)
+    assert bad.status_code == 422
+    runs = client.get(f"/api/sequences/{sequence.id}/cluster-sets", headers=viewer).json()
+    assert [r["id"] for r in runs["data"]] == [run.id]
+    assert np.isfinite(first["box"]["cx"])
