@@ -108,10 +108,10 @@ def demo(
     host: Annotated[str | None, typer.Option(help="Bind address.")] = None,
     port: Annotated[int | None, typer.Option(help="Port.")] = None,
 ) -> None:
-    """Start the server with a fresh admin account whose password is printed once."""
+    """Simulate a plot (first run), ingest, fuse and cluster it; serve it with a fresh admin."""
     from app.cli.demo import prepare_demo
 
-    username, password = prepare_demo()
+    username, password = prepare_demo(typer.echo)
     typer.echo("")
     typer.echo("  Arborist demo")
     typer.echo(f"  user:     {username}")

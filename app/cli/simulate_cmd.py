@@ -20,6 +20,11 @@ class Layout(StrEnum):
     rows = "rows"
 
 
+class Sensor(StrEnum):
+    analytic = "analytic"
+    stereo = "stereo"
+
+
 def simulate(
     out_dir: Annotated[Path, typer.Argument(help="Folder to create (must be empty or absent).")],
     seed: Annotated[int, typer.Option(min=0, help="Random seed: same seed, same output.")] = 0,
@@ -34,6 +39,13 @@ def simulate(
         int, typer.Option(min=16, help="Image width, pixels (ZED 2 HD720: 1280).")
     ] = 1280,
     height: Annotated[int, typer.Option(min=16, help="Image height, pixels (720).")] = 720,
+    sensor: Annotated[
+        Sensor,
+        typer.Option(
+            help="analytic: ray-cast depth with a noise model; stereo: textured left/right "
+            "images (also written) matched by OpenCV SGBM."
+        ),
+    ] = Sensor.analytic,
     drift: Annotated[
         bool, typer.Option("--drift/--no-drift", help="Write drifted pose estimates in poses.txt.")
     ] = True,
@@ -51,6 +63,7 @@ def simulate(
             camera=camera,
             n_frames=frames,
             frame_stride=stride,
+            sensor=sensor.value,
         )
         if not drift:
             config = replace(config, drift=None)
