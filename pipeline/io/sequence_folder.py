@@ -11,7 +11,9 @@ Layout
         ground_truth/trees.csv        optional (simulated data)
         ground_truth/poses_true.txt   optional (simulated data)
         sequence.json                 optional metadata
-        left/ right/ depth/ map.ply   optional, not read yet
+        left/NNNNNN.png               optional, not read here: the rectified stereo pair of
+        right/NNNNNN.png              each frame (simulator with sensor="stereo")
+        depth/ map.ply                optional, not read yet
 
 Any other file or folder is ignored by the reader.
 
@@ -55,6 +57,15 @@ Any other file or folder is ignored by the reader.
 ``ground_truth/poses_true.txt``
     The true poses in the format of ``poses.txt`` (``poses.txt`` may hold drifted estimates);
     it must have as many lines as ``poses.txt``.
+
+``left/NNNNNN.png``, ``right/NNNNNN.png``
+    Optional 8-bit PNG images (colour or grey) of the left and right cameras of a rectified
+    pair, named like the frames (``left/000000.png`` belongs to ``pointcloud/000000.npz``);
+    the left camera is the one of ``calibration.yaml`` and the right one sits ``baseline``
+    metres to its right (along camera -y). The simulator writes them with the ``stereo``
+    sensor, whose points are computed from them by semi-global matching. The reader ignores
+    them; opened with format ``"stereo"`` (:mod:`pipeline.io.stereo`) the same folder is matched
+    again from the images (auto-detection picks the sequence folder).
 
 ``sequence.json``
     A JSON object with free-form metadata; the simulator writes ``seed``, ``config`` and

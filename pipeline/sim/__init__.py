@@ -1,5 +1,6 @@
 """Analytic forest simulator: procedural plots, a handheld stereo camera walk, ray-cast depth
-with a stereo noise model, and streaming generation of sequence folders.
+with a stereo noise model (or textured stereo images matched by SGBM), and streaming generation
+of sequence folders.
 
 Typical use::
 
@@ -13,6 +14,7 @@ from pipeline.sim.generate import (
     SimConfig,
     SimResult,
     build_scene,
+    build_simulator,
     build_trajectory,
     generate_sequence,
     render_camera_frame,
@@ -25,6 +27,13 @@ from pipeline.sim.raycast import RayCaster, RayHits
 from pipeline.sim.scene import BREAST_HEIGHT_M, Scene, Tree, generate_scene
 from pipeline.sim.scene_config import SceneConfig
 from pipeline.sim.sensor import FrameSimulator, SimFrame
+from pipeline.sim.stereo_render import (
+    StereoFrameSimulator,
+    StereoRenderConfig,
+    StereoRenderer,
+    StereoSimFrame,
+    default_stereo_params,
+)
 from pipeline.sim.trajectory import Trajectory, TrajectoryConfig, walk_trajectory
 
 __all__ = [
@@ -43,14 +52,20 @@ __all__ = [
     "SimConfig",
     "SimFrame",
     "SimResult",
+    "StereoFrameSimulator",
     "StereoNoiseConfig",
+    "StereoRenderConfig",
+    "StereoRenderer",
+    "StereoSimFrame",
     "SurfaceClass",
     "Trajectory",
     "TrajectoryConfig",
     "Tree",
     "apply_stereo_noise",
     "build_scene",
+    "build_simulator",
     "build_trajectory",
+    "default_stereo_params",
     "drifted_poses",
     "generate_scene",
     "generate_sequence",

@@ -1,14 +1,20 @@
 """Generate a simulated sequence folder, streaming frame by frame to disk.
 
-Randomness: ``SeedSequence(seed)`` children ``0`` (scene), ``1`` (trajectory), ``2`` (drift)
-and, for frame ``k`` of the camera timeline, ``SeedSequence(seed, spawn_key=(3, k))`` (sensor
-noise and texture), so every frame is reproducible on its own and the output does not depend
-on the number of worker threads.
+Two sensors: ``"analytic"`` (ray-cast depth with the noise model of :mod:`pipeline.sim.noise`)
+and ``"stereo"`` (textured left and right images matched by OpenCV SGBM, see
+:mod:`pipeline.sim.stereo_render`; the pair of frame ``i`` is also written as
+``left/{i:06d}.png`` and ``right/{i:06d}.png``).
+
+Randomness: ``SeedSequence(seed)`` children ``0`` (scene), ``1`` (trajectory), ``2`` (drift),
+``4`` (stereo texture lattice) and, for frame ``k`` of the camera timeline,
+``SeedSequence(seed, spawn_key=(3, k))`` (sensor noise and texture, or image noise), so every
+frame is reproducible on its own and the output does not depend on the number of worker threads.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import time
 from collections import deque
@@ -17,8 +23,11 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
+from typing import Any, Literal
 
+import cv2
 import numpy as np
+import numpy.typing as npt
 
 from pipeline.io.sequence_folder import (
     POINTCLOUD_DIR,
@@ -32,15 +41,26 @@ from pipeline.io.sequence_folder import (
     write_poses,
     write_trees_csv,
 )
+from pipeline.io.stereo import StereoParams
 from pipeline.sim.camera import CameraIntrinsics
 from pipeline.sim.drift import DriftConfig, drifted_poses
 from pipeline.sim.noise import StereoNoiseConfig
 from pipeline.sim.scene import Scene, generate_scene
 from pipeline.sim.scene_config import SceneConfig
 from pipeline.sim.sensor import FrameSimulator, SimFrame
+from pipeline.sim.stereo_render import (
+    StereoFrameSimulator,
+    StereoRenderConfig,
+    StereoSimFrame,
+    default_stereo_params,
+)
 from pipeline.sim.trajectory import Trajectory, TrajectoryConfig, max_frames, walk_trajectory
 
 ProgressCallback = Callable[[int, int], None]
+SensorKind = Literal["analytic", "stereo"]
+SENSORS: tuple[SensorKind, ...] = ("analytic", "stereo")
+LEFT_DIR = "left"
+RIGHT_DIR = "right"
 
 
 @dataclass(frozen=True)
@@ -58,7 +78,8 @@ class SimConfig:
     trajectory : TrajectoryConfig
         Handheld walk.
     noise : StereoNoiseConfig
-        Stereo noise model.
+        Stereo noise model of the analytic sensor (its ``max_range_m`` also sets the ray casting
+        range, ``1.5 * max_range_m``, and the default depth cutoff of the stereo sensor).
     drift : DriftConfig or None
         Drift of the poses written to ``poses.txt``; None writes the true poses there.
     n_frames : int or None, default=None
@@ -72,6 +93,14 @@ class SimConfig:
         Store the ground-truth ``instance`` and ``semantic`` arrays in the frames.
     compress : bool, default=False
         Compress the ``.npz`` frames (smaller, slower).
+    sensor : {"analytic", "stereo"}, default="analytic"
+        ``"analytic"``: ray-cast depth plus the noise model. ``"stereo"``: render textured left
+        and right images, compute depth with OpenCV SGBM (genuine matching artefacts) and write
+        the images as ``left/NNNNNN.png`` and ``right/NNNNNN.png``; ``colors`` are then the left
+        image.
+    stereo : StereoParams or None, default=None
+        Matcher of the stereo sensor; None gives :func:`default_stereo_params` of ``camera``
+        (disparities down to 0.5 m, depth cut at ``noise.max_range_m``).
     """
 
     seed: int = 0
@@ -85,6 +114,8 @@ class SimConfig:
     write_colors: bool = True
     write_labels: bool = True
     compress: bool = False
+    sensor: SensorKind = "analytic"
+    stereo: StereoParams | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -109,6 +140,26 @@ class SimConfig:
                 raise ValueError(f"SimConfig: {name} must be a {cls.__name__}")
         if self.drift is not None and not isinstance(self.drift, DriftConfig):
             raise ValueError("SimConfig: drift must be a DriftConfig or None")
+        if self.sensor not in SENSORS:
+            raise ValueError(f"SimConfig: sensor must be one of {SENSORS}, got {self.sensor!r}")
+        if self.stereo is not None and not isinstance(self.stereo, StereoParams):
+            raise ValueError("SimConfig: stereo must be a StereoParams or None")
+        params = self.stereo_params
+        if (
+            self.sensor == "stereo"
+            and params.min_disparity + params.num_disparities >= self.camera.width_px
+        ):
+            raise ValueError(
+                f"SimConfig: stereo disparity range {params.min_disparity} + "
+                f"{params.num_disparities} px must be below the image width {self.camera.width_px}"
+            )
+
+    @property
+    def stereo_params(self) -> StereoParams:
+        """The matcher of the stereo sensor (``stereo`` or the default for the camera)."""
+        if self.stereo is not None:
+            return self.stereo
+        return default_stereo_params(self.camera, max_depth_m=self.noise.max_range_m)
 
 
 @dataclass(frozen=True)
@@ -163,11 +214,45 @@ def build_trajectory(config: SimConfig, scene: Scene) -> Trajectory:
     )
 
 
+def build_simulator(config: SimConfig, scene: Scene) -> FrameSimulator | StereoFrameSimulator:
+    """The frame simulator of ``config.sensor`` for ``scene``."""
+    if config.sensor == "analytic":
+        return FrameSimulator(scene, config.camera, config.noise)
+    texture_seed = int(np.random.SeedSequence(config.seed, spawn_key=(4,)).generate_state(1)[0])
+    return StereoFrameSimulator(
+        scene,
+        config.camera,
+        config.stereo_params,
+        render_config=StereoRenderConfig(texture_seed=texture_seed),
+        cast_range_m=1.5 * config.noise.max_range_m,
+    )
+
+
 def render_camera_frame(
-    config: SimConfig, simulator: FrameSimulator, trajectory: Trajectory, camera_index: int
-) -> SimFrame:
+    config: SimConfig,
+    simulator: FrameSimulator | StereoFrameSimulator,
+    trajectory: Trajectory,
+    camera_index: int,
+) -> SimFrame | StereoSimFrame:
     """Render camera frame ``camera_index`` with its own reproducible noise stream."""
     return simulator.render(trajectory.poses_c2w[camera_index], _rng(config.seed, 3, camera_index))
+
+
+def image_path(root: Path, side: str, index: int) -> Path:
+    """``<root>/<side>/NNNNNN.png``: the ``"left"`` or ``"right"`` image of frame ``index``."""
+    return Path(root) / side / f"{index:06d}.png"
+
+
+def write_png(path: Path, rgb: npt.NDArray[np.uint8]) -> Path:
+    """Write an RGB (or grey) uint8 image as PNG (OpenCV encoder), atomically."""
+    image = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    ok, encoded = cv2.imencode(".png", image)
+    if not ok:
+        raise ValueError(f"{path}: PNG encoding failed")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(encoded.tobytes())
+    os.replace(tmp, path)
+    return path
 
 
 def _software_version() -> str:
@@ -177,7 +262,7 @@ def _software_version() -> str:
         return "unknown"
 
 
-def _prepare_dir(out_dir: Path, overwrite: bool) -> None:
+def _prepare_dir(out_dir: Path, overwrite: bool, sensor: SensorKind) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir}: exists and is not a directory")
     if out_dir.is_dir() and any(out_dir.iterdir()):
@@ -189,6 +274,19 @@ def _prepare_dir(out_dir: Path, overwrite: bool) -> None:
             else:
                 child.unlink()
     (out_dir / POINTCLOUD_DIR).mkdir(parents=True, exist_ok=True)
+    if sensor == "stereo":
+        (out_dir / LEFT_DIR).mkdir()
+        (out_dir / RIGHT_DIR).mkdir()
+
+
+def _config_record(config: SimConfig) -> dict[str, Any]:
+    """``config`` for ``sequence.json`` (the analytic one exactly as before the stereo sensor)."""
+    record = dataclasses.asdict(config)
+    if config.sensor == "analytic":
+        del record["sensor"], record["stereo"]
+    else:
+        record["stereo"] = dataclasses.asdict(config.stereo_params)
+    return record
 
 
 def generate_sequence(
@@ -229,7 +327,7 @@ def generate_sequence(
     scene = build_scene(config)
     trajectory = build_trajectory(config, scene)
     camera_indices = list(range(0, len(trajectory), config.frame_stride))
-    _prepare_dir(out_dir, overwrite)
+    _prepare_dir(out_dir, overwrite, config.sensor)
 
     times = trajectory.timestamps_s[camera_indices]
     poses_true = trajectory.poses_c2w[camera_indices]
@@ -248,19 +346,22 @@ def generate_sequence(
             "generator": "pipeline.sim",
             "software_version": _software_version(),
             "seed": config.seed,
-            "config": dataclasses.asdict(config),
+            "config": _config_record(config),
             "n_frames": len(camera_indices),
             "n_trees": len(scene.trees),
             "camera_frames_available": max_frames(scene, config.trajectory, config.camera.fps_hz),
         },
     )
 
-    simulator = FrameSimulator(scene, config.camera, config.noise)
+    simulator = build_simulator(config, scene)
     total = len(camera_indices)
     if on_progress is not None:
         on_progress(0, total)
 
-    def write(index: int, frame: SimFrame) -> None:
+    def write(index: int, frame: SimFrame | StereoSimFrame) -> None:
+        if isinstance(frame, StereoSimFrame):
+            write_png(image_path(out_dir, LEFT_DIR, index), frame.left)
+            write_png(image_path(out_dir, RIGHT_DIR, index), frame.right)
         record = frame.to_frame(colors=config.write_colors, labels=config.write_labels)
         write_frame(frame_path(out_dir, index), record, compress=config.compress)
         if on_progress is not None:
@@ -271,7 +372,7 @@ def generate_sequence(
             write(index, render_camera_frame(config, simulator, trajectory, cam))
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            pending: deque[Future[SimFrame]] = deque()
+            pending: deque[Future[SimFrame | StereoSimFrame]] = deque()
             written = 0
             for cam in camera_indices:
                 pending.append(pool.submit(render_camera_frame, config, simulator, trajectory, cam))
