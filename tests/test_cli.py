@@ -180,3 +180,31 @@ def test_simulate_then_ingest(tmp_path: Path) -> None:
     assert "2 frames, format folder" in ingested.stdout
     gt = tmp_path / "data" / "sequences" / "1" / "ground_truth" / "trees.csv"
     assert gt.read_text() == (out / "ground_truth" / "trees.csv").read_text()
+
+
+def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    out = tmp_path / "sim"
+    sim = ("simulate", str(out), "--frames", "160", "--stride", "8", "--width", "320",
+           "--height", "180", "--layout", "rows", "--plot-size-m", "16", "--no-drift")  # fmt: skip
+    assert run_cli(tmp_path, *sim).returncode == 0
+    steps = [
+        (("ingest", str(out), "--name", "w"), "20 frames"),
+        (("fuse", "w", "--max-range-m", "6"), "map of w:"),
+        (("cluster", "w", "--min-cluster-points", "300"), "proposed"),
+        (("review", "w", "--accept-proposed"), "accepted"),
+        (("labels", "w"), "boxes in"),
+        (("sparsify", "w"), "sparsified w"),
+        (("export", "w", "--out", str(tmp_path / "kitti")), "exported kitti"),
+        (("baseline", "w", "--min-cluster-points", "300"), "detections in 20 frames"),
+    ]
+    for args, expected in steps:
+        result = run_cli(data, *args)
+        assert result.returncode == 0, (args, result.stderr)
+        assert expected in result.stdout, (args, result.stdout)
+    assert (tmp_path / "kitti" / "ImageSets" / "train.txt").read_text().count("\n") == 20
+    missing = run_cli(data, "labels", "nope")
+    assert missing.returncode == 1
+    assert "no sequence named 'nope'" in missing.stderr
+    again = run_cli(data, "export", "w", "--out", str(tmp_path / "kitti"))
+    assert again.returncode == 1

@@ -199,3 +199,21 @@ def test_cluster_api(client: TestClient, users: dict[Role, object], tmp_path: Pa
     runs = client.get(f"/api/sequences/{sequence.id}/cluster-sets", headers=viewer).json()
     assert [r["id"] for r in runs["data"]] == [run.id]
     assert np.isfinite(first["box"]["cx"])
+
+
+def test_single_frame_baseline(runtime: Runtime, session: Session, tmp_path: Path) -> None:
+    from app.services import detection
+    from pipeline.io.arraystore import ArrayStore
+    from pipeline.io.layout import detections_key
+
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    count = detection.run_baseline(
+        session, data_dir=runtime.settings.data_dir, sequence_id=sequence.id or 0,
+        params=detection.BaselineParams(min_cluster_points=300), actor_id=None,
+    )  # fmt: skip
+    stored = ArrayStore(runtime.settings.data_dir / sequence.storage_dir).read(
+        detections_key("baseline")
+    )
+    assert stored.shape == (count, 9)
+    assert count > 0
+    assert set(np.unique(stored[:, 0])) <= set(range(sequence.frame_count))

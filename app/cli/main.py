@@ -30,6 +30,7 @@ app.command("review")(pipeline_cmd.review)
 app.command("labels")(pipeline_cmd.labels)
 app.command("sparsify")(pipeline_cmd.sparsify)
 app.command("export")(pipeline_cmd.export)
+app.command("baseline")(pipeline_cmd.baseline)
 
 
 def _version(value: bool) -> None:

@@ -16,6 +16,7 @@ from app.db.engine import session_scope
 from app.jobs.executors import make_executor
 from app.runtime import Runtime
 from app.services import clustering as clustering_service
+from app.services import detection as detection_service
 from app.services import exports as export_service
 from app.services import labeling as labeling_service
 from app.services import mapping as mapping_service
@@ -243,3 +244,27 @@ def export(
         f"exported {dataset.name}: {dataset.frame_count} frames, {dataset.label_count} labels "
         f"to {out}"
     )
+
+
+def baseline(
+    name: Name,
+    min_cluster_points: Annotated[int, typer.Option(help="Smallest reported cluster.")] = 2000,
+) -> None:
+    """Run the paper's single-frame DBSCAN baseline over every frame."""
+    params = detection_service.BaselineParams(min_cluster_points=min_cluster_points)
+    with _session() as (runtime, session), _bar(f"baseline {name}") as progress:
+        executor = make_executor(runtime.settings)
+        try:
+            sequence = sequence_service.get_sequence_by_name(session, name=name)
+            count = detection_service.run_baseline(
+                session,
+                data_dir=runtime.settings.data_dir,
+                sequence_id=sequence.id or 0,
+                params=params,
+                actor_id=None,
+                executor=executor,
+                on_progress=progress,
+            )
+        finally:
+            executor.close()
+    typer.echo(f"baseline on {name}: {count} detections in {sequence.frame_count} frames")

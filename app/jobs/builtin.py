@@ -29,6 +29,7 @@ class IngestParams(BaseModel):
 def register_builtin() -> None:
     """Register every built-in kind (idempotent)."""
     from app.services.clustering import ClusterJobParams
+    from app.services.detection import BaselineJobParams
     from app.services.exports import ExportParams
     from app.services.labeling import LabelJobParams, SparsifyJobParams
     from app.services.mapping import FuseJobParams
@@ -67,6 +68,15 @@ def register_builtin() -> None:
             handler="app.jobs.handlers.pipeline:sparsify",
             required_role=Role.lead,
             description="Sparsify every frame to 128 pseudo-lidar scan lines.",
+        )
+    )
+    register(
+        JobKind(
+            name="detect.baseline",
+            params_model=BaselineJobParams,
+            handler="app.jobs.handlers.pipeline:baseline",
+            required_role=Role.lead,
+            description="The paper's baseline: DBSCAN on each single frame.",
         )
     )
     register(

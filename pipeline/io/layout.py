@@ -17,6 +17,8 @@ Layout::
         clustersets/<id>/ground.npy  bool N, ground mask of the map used by that run
         labelsets/<id>/boxes.npy     float64 M x 10 per-frame boxes: frame, cluster id, x y z,
                                      dx dy dz, yaw (camera frame), frame points inside
+        detections/<detector>.npy    float64 M x 9 per-frame detections: frame, x y z, dx dy dz,
+                                     yaw (camera frame), score
         clustersets/<id>/labels.npy  int32 N, cluster label per map point (-1 = noise)
         trajectory/poses.npy         float64 N x 4 x 4, camera-to-world pose per frame
         trajectory/timestamps.npy    float64 N, seconds
@@ -48,6 +50,7 @@ __all__ = [
     "check_frame",
     "clusterset_ground_key",
     "clusterset_labels_key",
+    "detections_key",
     "frame_key",
     "label_set_key",
     "validate_key",
@@ -109,6 +112,17 @@ def clusterset_ground_key(clusterset_id: int | np.integer[Any]) -> str:
 def label_set_key(label_set_id: int | np.integer[Any]) -> str:
     """Key of a label set's per-frame boxes: ``"labelsets/<id>/boxes"`` (``id >= 0``)."""
     return f"labelsets/{_clusterset_id(label_set_id)}/boxes"
+
+
+def detections_key(detector: str) -> str:
+    """Key of a detector's per-frame detections: ``"detections/<detector>"``."""
+    if (
+        not isinstance(detector, str)
+        or not _PART_RE.fullmatch(detector)
+        or detector.startswith(".")
+    ):
+        raise ValueError(f"detector name must be a plain name, got {detector!r}")
+    return f"detections/{detector}"
 
 
 def _clusterset_id(value: int | np.integer[Any]) -> int:

@@ -8,6 +8,7 @@ from app.db.engine import session_scope
 from app.jobs.context import JobContext
 from app.jobs.executors import make_executor
 from app.services import clustering as clustering_service
+from app.services import detection as detection_service
 from app.services import exports as export_service
 from app.services import labeling as labeling_service
 from app.services import mapping as mapping_service
@@ -106,3 +107,21 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
     finally:
         executor.close()
     return {"dataset_id": dataset.id, "path": dataset.path, "frames": dataset.frame_count}
+
+
+def baseline(ctx: JobContext, params: detection_service.BaselineJobParams) -> dict[str, Any]:
+    executor = make_executor(ctx.settings)
+    try:
+        with session_scope(ctx.engine) as session:
+            count = detection_service.run_baseline(
+                session,
+                data_dir=ctx.settings.data_dir,
+                sequence_id=params.sequence_id,
+                params=params.baseline,
+                actor_id=None,
+                executor=executor,
+                on_progress=ctx.progress_callback(0.0, 0.99),
+            )
+    finally:
+        executor.close()
+    return {"sequence_id": params.sequence_id, "detections": count}
