@@ -162,10 +162,12 @@ def test_serve_end_to_end(server: tuple[str, Path]) -> None:
     assert listing.json() == {"data": [], "count": 0}
 
 
-def test_simulate_then_ingest(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sensor", ["analytic", "stereo"])
+def test_simulate_then_ingest(tmp_path: Path, sensor: str) -> None:
     out = tmp_path / "sim"
     args = ("simulate", str(out), "--frames", "10", "--stride", "5", "--width", "160",
-            "--height", "90", "--trees", "8", "--plot-size-m", "20", "--seed", "3")  # fmt: skip
+            "--height", "90", "--trees", "8", "--plot-size-m", "20", "--seed", "3",
+            "--sensor", sensor)  # fmt: skip
     made = run_cli(tmp_path, *args)
     assert made.returncode == 0, made.stderr
     assert "wrote 2 frames and 8 trees" in made.stdout
@@ -180,6 +182,7 @@ def test_simulate_then_ingest(tmp_path: Path) -> None:
     assert "2 frames, format folder" in ingested.stdout
     gt = tmp_path / "data" / "sequences" / "1" / "ground_truth" / "trees.csv"
     assert gt.read_text() == (out / "ground_truth" / "trees.csv").read_text()
+    assert (out / "left").is_dir() == (sensor == "stereo")
 
 
 def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
