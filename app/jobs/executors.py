@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 from app.settings import ExecutorKind, Settings
 from pipeline.executor import Executor, ProcessPoolExecutor, SerialExecutor
 
@@ -14,3 +17,13 @@ def make_executor(settings: Settings) -> Executor:
     raise ValueError(
         "ARBORIST_EXECUTOR=ray is not available in this version; use 'local' or 'serial'"
     )
+
+
+@contextmanager
+def executor_scope(settings: Settings) -> Iterator[Executor]:
+    """The settings' executor, closed (its pool shut down) on exit."""
+    executor = make_executor(settings)
+    try:
+        yield executor
+    finally:
+        executor.close()

@@ -8,7 +8,7 @@ from typing import Any
 from app.db.engine import session_scope
 from app.jobs.builtin import IngestParams
 from app.jobs.context import JobContext
-from app.jobs.executors import make_executor
+from app.jobs.executors import executor_scope
 from app.services import ingest as ingest_service
 
 
@@ -16,22 +16,18 @@ def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
     settings = ctx.settings
     path = ingest_service.check_import_path(Path(params.path), settings.allowed_import_roots)
     ctx.progress(0.0, f"reading {path}", force=True)
-    executor = make_executor(settings)
-    try:
-        with session_scope(ctx.engine) as session:
-            sequence = ingest_service.ingest_sequence(
-                session,
-                sequences_dir=settings.sequences_dir,
-                data_dir=settings.data_dir,
-                path=path,
-                name=params.name,
-                fmt=params.format,
-                options=params.options,
-                description=params.description,
-                actor_id=None,
-                executor=executor,
-                on_progress=ctx.progress_callback(0.0, 0.99),
-            )
-    finally:
-        executor.close()
+    with executor_scope(settings) as executor, session_scope(ctx.engine) as session:
+        sequence = ingest_service.ingest_sequence(
+            session,
+            sequences_dir=settings.sequences_dir,
+            data_dir=settings.data_dir,
+            path=path,
+            name=params.name,
+            fmt=params.format,
+            options=params.options,
+            description=params.description,
+            actor_id=None,
+            executor=executor,
+            on_progress=ctx.progress_callback(0.0, 0.99),
+        )
     return {"sequence_id": sequence.id, "name": sequence.name, "frames": sequence.frame_count}

@@ -1,35 +1,45 @@
-"""Pipeline stage jobs: map fusion and clustering (each a pure pipeline function behind a service)."""
+"""Pipeline stage jobs: each runs one service with the settings' executor and the job's progress."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
+
+from sqlmodel import Session
 
 from app.db.engine import session_scope
 from app.jobs.context import JobContext
-from app.jobs.executors import make_executor
+from app.jobs.executors import executor_scope
 from app.services import clustering as clustering_service
 from app.services import detection as detection_service
 from app.services import exports as export_service
 from app.services import labeling as labeling_service
 from app.services import mapping as mapping_service
+from app.services.storage import ProgressCallback
+from pipeline.executor import Executor
+
+
+@contextmanager
+def _stage(
+    ctx: JobContext, end: float = 0.95
+) -> Iterator[tuple[Session, Executor, ProgressCallback]]:
+    with executor_scope(ctx.settings) as executor, session_scope(ctx.engine) as session:
+        yield session, executor, ctx.progress_callback(0.0, end)
 
 
 def fuse(ctx: JobContext, params: mapping_service.FuseJobParams) -> dict[str, Any]:
-    executor = make_executor(ctx.settings)
-    try:
-        with session_scope(ctx.engine) as session:
-            sequence = mapping_service.fuse_sequence(
-                session,
-                data_dir=ctx.settings.data_dir,
-                sequence_id=params.sequence_id,
-                params=params.fuse,
-                actor_id=None,
-                executor=executor,
-                on_progress=ctx.progress_callback(0.0, 0.95),
-            )
-    finally:
-        executor.close()
-    return {"sequence_id": sequence.id, "map_point_count": sequence.map_point_count}
+    with _stage(ctx) as (session, executor, progress):
+        sequence = mapping_service.fuse_sequence(
+            session,
+            data_dir=ctx.settings.data_dir,
+            sequence_id=params.sequence_id,
+            params=params.fuse,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+        )
+        return {"sequence_id": sequence.id, "map_point_count": sequence.map_point_count}
 
 
 def cluster(ctx: JobContext, params: clustering_service.ClusterJobParams) -> dict[str, Any]:
@@ -51,77 +61,61 @@ def cluster(ctx: JobContext, params: clustering_service.ClusterJobParams) -> dic
 
 
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
-    executor = make_executor(ctx.settings)
-    try:
-        with session_scope(ctx.engine) as session:
-            label_set = labeling_service.generate_labels(
-                session,
-                data_dir=ctx.settings.data_dir,
-                sequence_id=params.sequence_id,
-                params=params.labels,
-                actor_id=None,
-                executor=executor,
-                on_progress=ctx.progress_callback(0.0, 0.95),
-                job_id=ctx.job_id,
-            )
-    finally:
-        executor.close()
-    return {
-        "label_set_id": label_set.id,
-        "boxes": label_set.box_count,
-        "labeled_frames": label_set.labeled_frame_count,
-    }
+    with _stage(ctx) as (session, executor, progress):
+        label_set = labeling_service.generate_labels(
+            session,
+            data_dir=ctx.settings.data_dir,
+            sequence_id=params.sequence_id,
+            params=params.labels,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+            job_id=ctx.job_id,
+        )
+        return {
+            "label_set_id": label_set.id,
+            "boxes": label_set.box_count,
+            "labeled_frames": label_set.labeled_frame_count,
+        }
 
 
 def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dict[str, Any]:
-    executor = make_executor(ctx.settings)
-    try:
-        with session_scope(ctx.engine) as session:
-            total = labeling_service.sparsify_sequence(
-                session,
-                data_dir=ctx.settings.data_dir,
-                sequence_id=params.sequence_id,
-                params=params.sparsify,
-                actor_id=None,
-                executor=executor,
-                on_progress=ctx.progress_callback(0.0, 0.99),
-            )
-    finally:
-        executor.close()
+    with _stage(ctx, end=0.99) as (session, executor, progress):
+        total = labeling_service.sparsify_sequence(
+            session,
+            data_dir=ctx.settings.data_dir,
+            sequence_id=params.sequence_id,
+            params=params.sparsify,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+        )
     return {"sequence_id": params.sequence_id, "sparse_points": total}
 
 
 def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, Any]:
-    executor = make_executor(ctx.settings)
-    try:
-        with session_scope(ctx.engine) as session:
-            dataset = export_service.export_dataset(
-                session,
-                data_dir=ctx.settings.data_dir,
-                params=params,
-                actor_id=None,
-                executor=executor,
-                on_progress=ctx.progress_callback(0.0, 0.99),
-                job_id=ctx.job_id,
-            )
-    finally:
-        executor.close()
-    return {"dataset_id": dataset.id, "path": dataset.path, "frames": dataset.frame_count}
+    with _stage(ctx, end=0.99) as (session, executor, progress):
+        dataset = export_service.export_dataset(
+            session,
+            data_dir=ctx.settings.data_dir,
+            params=params,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+            job_id=ctx.job_id,
+        )
+        return {"dataset_id": dataset.id, "path": dataset.path, "frames": dataset.frame_count}
 
 
 def baseline(ctx: JobContext, params: detection_service.BaselineJobParams) -> dict[str, Any]:
-    executor = make_executor(ctx.settings)
-    try:
-        with session_scope(ctx.engine) as session:
-            count = detection_service.run_baseline(
-                session,
-                data_dir=ctx.settings.data_dir,
-                sequence_id=params.sequence_id,
-                params=params.baseline,
-                actor_id=None,
-                executor=executor,
-                on_progress=ctx.progress_callback(0.0, 0.99),
-            )
-    finally:
-        executor.close()
+    with _stage(ctx, end=0.99) as (session, executor, progress):
+        count = detection_service.run_baseline(
+            session,
+            data_dir=ctx.settings.data_dir,
+            sequence_id=params.sequence_id,
+            params=params.baseline,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+        )
     return {"sequence_id": params.sequence_id, "detections": count}

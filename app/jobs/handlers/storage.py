@@ -8,7 +8,7 @@ from typing import Any
 from app.db.engine import session_scope
 from app.jobs.builtin import VerifyStorageParams
 from app.jobs.context import JobContext
-from app.jobs.executors import make_executor
+from app.jobs.executors import executor_scope
 from app.services import sequences as sequence_service
 from pipeline.io.arraystore import ArrayStore, verify_array
 
@@ -19,13 +19,10 @@ def verify_sequence_storage(ctx: JobContext, params: VerifyStorageParams) -> dic
         root = sequence_service.storage_path(ctx.settings.data_dir, sequence)
     keys = ArrayStore(root).keys()
     ctx.progress(0.0, f"checking {len(keys)} arrays", force=True)
-    executor = make_executor(ctx.settings)
-    try:
+    with executor_scope(ctx.settings) as executor:
         outcomes = executor.map(
             partial(verify_array, str(root)), keys, on_progress=ctx.progress_callback()
         )
-    finally:
-        executor.close()
     problems = [{"key": k, "problem": p} for k, p in zip(keys, outcomes, strict=True) if p]
     result = {
         "sequence_id": params.sequence_id,
