@@ -36,10 +36,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import laspy
 import numpy as np
 import numpy.typing as npt
-import open3d as o3d
 
 from pipeline.io.sequence_folder import POSES_FILE, Calibration, Frame, read_poses
 
@@ -142,6 +140,8 @@ def _read_open3d(
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8] | None]:
     # open3d returns an empty cloud (and logs a warning) instead of raising for a broken file;
     # the warning is silenced here because the empty result becomes our own error.
+    import open3d as o3d  # imported here: it costs ~250 MB in every process that loads it
+
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         cloud = o3d.io.read_point_cloud(
             path, format=fmt, remove_nan_points=False, remove_infinite_points=False
@@ -157,6 +157,8 @@ def _read_open3d(
 
 
 def _read_las(path: Path) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8] | None]:
+    import laspy
+
     try:
         las = laspy.read(path)
     except (laspy.errors.LaspyException, OSError, ValueError, RuntimeError) as exc:
