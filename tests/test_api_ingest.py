@@ -37,6 +37,15 @@ def test_api_ingest_job(client: TestClient, users: dict[Role, User], tmp_path: P
     assert broken.status_code == 422
     assert "unknown recording format" in broken.json()["detail"]
 
+    truncated = make_folder(incoming / "truncated", frames=3)
+    frame = truncated / "pointcloud" / "000002.npz"
+    frame.write_bytes(frame.read_bytes()[:-100])
+    refused = client.post(
+        "/api/sequences/ingest", json={"path": str(truncated), "name": "t"}, headers=lead
+    )
+    assert refused.status_code == 422
+    assert "000002.npz: unreadable frame file" in refused.json()["detail"]
+
     job = client.post("/api/sequences/ingest", json=body, headers=lead)
     assert job.status_code == 202, job.text
     assert job.json()["kind"] == "sequence.ingest"

@@ -358,3 +358,27 @@ def test_writers_validate(tmp_path: Path):
     with pytest.raises(ValueError, match="focal"):
         Calibration(0.0, 1.0, 0.0, 0.0, 8, 6, 0.1)
     assert not (tmp_path / "p.txt").exists()
+
+
+def test_check_frame_file_reads_headers_only(tmp_path: Path) -> None:
+    from pipeline.io.sequence_files import check_frame_file
+
+    good = tmp_path / "good.npz"
+    np.savez(good, points=np.zeros((4, 5, 3), np.float32), colors=np.zeros((4, 5, 3), np.uint8))
+    check_frame_file(good, image_hw=(4, 5))
+    with pytest.raises(ValueError, match=r"calibration\.yaml"):
+        check_frame_file(good, image_hw=(5, 4))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:-30])
+    with pytest.raises(ValueError, match=r"cut\.npz: unreadable frame file"):
+        check_frame_file(cut)
+    wrong = tmp_path / "wrong.npz"
+    np.savez(wrong, points=np.zeros((4, 5, 3), np.float64))
+    with pytest.raises(ValueError, match=r"wrong\.npz: 'points' must be a float32 array"):
+        check_frame_file(wrong)
+    nopoints = tmp_path / "nopoints.npz"
+    np.savez(nopoints, xyz=np.zeros((3, 3), np.float32))
+    with pytest.raises(ValueError, match="no 'points' array"):
+        check_frame_file(nopoints)
+    with pytest.raises(ValueError, match="missing frame file"):
+        check_frame_file(tmp_path / "absent.npz")

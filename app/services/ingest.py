@@ -197,7 +197,13 @@ def enqueue_ingest(
     data = _validated_name(name, str(resolved), description)
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
-    open_recording(resolved, fmt, options)
+    source = open_recording(resolved, fmt, options)
+    preflight = getattr(source, "preflight", None)
+    if callable(preflight):  # formats that can check every frame cheaply do so before queuing
+        try:
+            preflight()
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from exc
     return job_service.enqueue(
         session,
         kind="sequence.ingest",

@@ -11,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.ingest.source import Calibration, Frame, SequenceSource
+from pipeline.io.sequence_files import check_frame_file
 from pipeline.io.sequence_folder import (
     CALIBRATION_FILE,
     POINTCLOUD_DIR,
@@ -48,11 +49,21 @@ class FolderSource:
     def __len__(self) -> int:
         return len(self.folder)
 
-    def load_frame(self, index: int) -> Frame:
+    def preflight(self) -> None:
+        """Check every frame file's headers (cheap); ``ValueError`` naming the first bad one."""
+        hw = (self.folder.calibration.image_height_px, self.folder.calibration.image_width_px)
+        for index, path in enumerate(self.folder.frame_paths):
+            self._check_inside(index)
+            check_frame_file(path, image_hw=hw)
+
+    def _check_inside(self, index: int) -> None:
         path = self.folder.frame_paths[index]
         resolved_root = self.folder.root.resolve()
         if resolved_root not in path.resolve().parents:
             raise ValueError(f"{path}: resolves outside the sequence folder {resolved_root}")
+
+    def load_frame(self, index: int) -> Frame:
+        self._check_inside(index)
         return self.folder.load_frame(index)
 
 

@@ -296,3 +296,53 @@ def read_frame(path: Path, *, image_hw: tuple[int, int] | None = None) -> Frame:
             f"says image_height x image_width = {image_hw[0]} x {image_hw[1]}"
         )
     return frame
+
+
+def check_frame_file(path: Path, *, image_hw: tuple[int, int] | None = None) -> None:
+    """Validate a frame ``.npz`` from its array headers only (no array data is read).
+
+    Catches what :func:`read_frame` would (missing or truncated file, no ``points``, wrong dtypes
+    or shapes, a size that differs from the calibration) at the cost of a few hundred bytes per
+    file, so a whole sequence can be checked before an ingest is queued.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: missing frame file")
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for info in archive.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with archive.open(info) as member:
+                    major, _minor = np.lib.format.read_magic(member)
+                    read_header = (
+                        np.lib.format.read_array_header_1_0
+                        if major == 1
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, _fortran, dtype = read_header(member)
+                    header_bytes = member.tell()
+                expected = header_bytes + int(np.prod(shape)) * dtype.itemsize
+                if info.file_size != expected:
+                    raise ValueError(f"array {info.filename} holds {info.file_size} bytes, "
+                                     f"its header needs {expected}")  # fmt: skip
+                arrays[info.filename[:-4]] = np.empty(shape, dtype=dtype)  # no memory touched
+    except (OSError, EOFError, zipfile.BadZipFile, ValueError) as exc:
+        raise ValueError(f"{path}: unreadable frame file ({exc})") from exc
+    if "points" not in arrays:
+        raise ValueError(f"{path}: no 'points' array (found {sorted(arrays)})")
+    try:
+        frame = Frame(
+            points=arrays["points"],
+            colors=arrays.get("colors"),
+            instance=arrays.get("instance"),
+            semantic=arrays.get("semantic"),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    if frame.organized and image_hw is not None and frame.points.shape[:2] != image_hw:
+        raise ValueError(
+            f"{path}: organized 'points' has shape {frame.points.shape} but calibration.yaml "
+            f"says image_height x image_width = {image_hw[0]} x {image_hw[1]}"
+        )
