@@ -217,3 +217,25 @@ def test_single_frame_baseline(runtime: Runtime, session: Session, tmp_path: Pat
     assert stored.shape == (count, 9)
     assert count > 0
     assert set(np.unique(stored[:, 0])) <= set(range(sequence.frame_count))
+
+
+def test_provided_map_obj_is_used(runtime: Runtime, session: Session, tmp_path: Path) -> None:
+    import open3d as o3d
+
+    sequence, source = simulated_sequence(runtime, session, tmp_path)
+    cloud = o3d.geometry.PointCloud()
+    cloud.points = o3d.utility.Vector3dVector(np.random.default_rng(0).uniform(0, 5, (500, 3)))
+    o3d.io.write_point_cloud(str(tmp_path / "map.ply"), cloud)
+    (tmp_path / "map.ply").rename(source / "map.obj")  # the paper's code: PLY named .obj
+    fused = mapping.fuse_sequence(
+        session, data_dir=runtime.settings.data_dir, sequence_id=sequence.id or 0,
+        params=mapping.FuseParams(use_provided_map=True), actor_id=None,
+    )  # fmt: skip
+    assert fused.map_point_count == 500
+    assert fused.map_params["source"] == "provided"
+    (source / "map.obj").unlink()
+    with pytest.raises(InvalidInput, match=r"no provided map \(map\.ply or map\.obj\)"):
+        mapping.fuse_sequence(
+            session, data_dir=runtime.settings.data_dir, sequence_id=sequence.id or 0,
+            params=mapping.FuseParams(use_provided_map=True), actor_id=None,
+        )  # fmt: skip
