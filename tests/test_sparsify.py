@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from pipeline import sparsify as sparsify_module
 from pipeline.sparsify import SparsifyConfig, sparsify, sparsify_indices
 
 
@@ -177,3 +178,195 @@ def test_bad_arguments_raise() -> None:
         sparsify(pts, image_width_px=0)
     with pytest.raises(ValueError, match="colors"):
         sparsify(pts, colors=np.zeros((2, 3)))
+
+
+# --- The fast path: organized clouds back-projected through a pinhole camera ----------------------
+
+
+def camera_cloud(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Back-project a depth map (H, W) like ``pipeline.io.depth`` does: float32, our frame."""
+    d = np.asarray(depth, dtype=np.float32)
+    h, w = d.shape
+    a = (np.arange(w, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
+    b = (np.arange(h, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
+    with np.errstate(invalid="ignore"):  # 0 * inf for an infinite depth on the optical axis
+        return np.stack([d, -(a[None, :] * d), -(b[:, None] * d)], axis=-1)
+
+
+def random_case(seed: int) -> tuple[np.ndarray, dict[str, Any], SparsifyConfig]:
+    """A random camera, depth map (NaN, 0, inf, quantised depths) and lidar config.
+
+    Odd seeds centre the principal point and mirror the depth map, so that mirrored pixels in one
+    cell have exactly the same range: ties, resolved by index.
+    """
+    rng = np.random.default_rng(seed)
+    h, w = (int(n) for n in rng.integers(24, 90, size=2))
+    fx, fy = (float(f) for f in rng.uniform(15.0, 80.0, size=2))
+    depth = rng.choice([1.0, 2.5, 4.0], size=(h, w)) + np.round(rng.uniform(0, 8, (h, w)), 1)
+    if seed % 2:
+        cx, cy = (w - 1) / 2, (h - 1) / 2
+        depth = np.minimum(depth, depth[::-1, ::-1])
+        depth = np.minimum(depth, depth[:, ::-1])
+    else:
+        cx = float(rng.choice([round(w / 2), rng.uniform(0.3, 0.7) * w]))
+        cy = float(rng.choice([round(h / 2), rng.uniform(0.3, 0.7) * h]))
+    u = rng.random((h, w))
+    depth[u < 0.2] = np.nan
+    depth[(u >= 0.2) & (u < 0.22)] = 0.0  # a point at the origin: skipped
+    depth[(u >= 0.22) & (u < 0.23)] = np.inf
+    config = SparsifyConfig(
+        n_lines=int(rng.integers(1, 40)),
+        min_elevation_deg=float(rng.uniform(-70, -5)),
+        max_elevation_deg=float(rng.uniform(5, 70)),
+        azimuth_fov_deg=None if rng.random() < 0.6 else float(rng.uniform(20, 150)),
+        n_azimuth_bins=None if rng.random() < 0.3 else int(rng.integers(1, 60)),
+        max_range_m=None if rng.random() < 0.6 else float(rng.uniform(3, 10)),
+    )
+    camera = {"fx_px": fx, "fy_px": fy, "cx_px": cx, "cy_px": cy}
+    return camera_cloud(depth, fx, fy, cx, cy), camera, config
+
+
+def general_only(pts: np.ndarray, camera: dict[str, Any], config: SparsifyConfig) -> np.ndarray:
+    """The general path (no principal point, so no fast path)."""
+    return sparsify_indices(pts, config=config, fx_px=camera["fx_px"])
+
+
+def forbid(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    def boom(*args: object) -> None:
+        raise AssertionError(f"{name} should not run")
+
+    monkeypatch.setattr(sparsify_module, name, boom)
+
+
+def ties_broken(pts: np.ndarray, kept: np.ndarray, config: SparsifyConfig, fx: float) -> int:
+    """Kept points whose range another point of their cell shares exactly (the index decided)."""
+    flat = pts.reshape(-1, 3)
+    s = sparsify_module._squared_range(flat)
+    with np.errstate(invalid="ignore"):  # NaN points: their cell does not matter
+        elevation, azimuth = sparsify_module._angles(flat.astype(np.float64))
+        _, line = sparsify_module._bin(elevation, *sparsify_module._elevation_bins(config))
+        lo, hi, n_az = sparsify_module._azimuth_setup(azimuth, config, fx, pts.shape[1])
+        _, column = sparsify_module._bin(azimuth, lo, hi, n_az)
+    cell = line * n_az + column
+    return sum(int(np.count_nonzero((cell == cell[i]) & (s == s[i]))) > 1 for i in kept)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_fast_path_is_identical_to_the_general_path(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pts, camera, config = random_case(seed)
+    expected = general_only(pts, camera, config)
+    colors = np.random.default_rng(seed).integers(0, 256, size=pts.shape, dtype=np.uint8)
+    expected_out = sparsify(pts, config=config, fx_px=camera["fx_px"], colors=colors)
+    forbid(monkeypatch, "_select_general")
+    np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
+    np.testing.assert_array_equal(
+        sparsify(pts, config=config, colors=colors, **camera), expected_out
+    )
+
+
+def test_random_cases_exercise_ties_and_cell_edges() -> None:
+    ties = band = 0
+    for seed in range(40):
+        pts, camera, config = random_case(seed)
+        kept = general_only(pts, camera, config)
+        ties += ties_broken(pts, kept, config, camera["fx_px"])
+        h, w = pts.shape[:2]
+        grid = sparsify_module._ray_grid(
+            h, w, camera["fx_px"], camera["fy_px"], camera["cx_px"], camera["cy_px"], config, w
+        )
+        band += len(grid.band)
+    assert ties > 50  # the mirrored clouds tie a lot
+    assert band > 100  # rays on or near cell edges, binned from their points
+
+
+def test_fast_path_on_a_720p_stereo_like_frame(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(7)
+    depth = np.where(np.arange(720)[:, None] > 300, rng.uniform(2, 15, (720, 1280)), np.nan)
+    camera = {"fx_px": 528.0, "fy_px": 528.0, "cx_px": 633.0, "cy_px": 373.0}
+    pts = camera_cloud(depth, 528.0, 528.0, 633.0, 373.0)
+    for config in (SparsifyConfig(), SparsifyConfig(n_azimuth_bins=None, max_range_m=12.0)):
+        expected = general_only(pts, camera, config)
+        with monkeypatch.context() as patch:
+            forbid(patch, "_select_general")
+            np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
+    # The plane clouds above are on their rays too (cx = (W - 1) / 2).
+    wall = plane_cloud("wall")
+    centred = {"fx_px": 528.0, "fy_px": 528.0, "cx_px": 639.5, "cy_px": 359.5}
+    expected = sparsify_indices(wall, fx_px=528.0)
+    forbid(monkeypatch, "_select_general")
+    np.testing.assert_array_equal(sparsify_indices(wall, **centred), expected)
+
+
+def test_fast_path_keeps_the_origin_and_nan_from_winning(monkeypatch: pytest.MonkeyPatch) -> None:
+    depth = np.full((40, 50), 5.0)
+    depth[:, :25] = 0.0  # left half: points at the origin
+    depth[:20, 25:] = np.nan
+    camera = {"fx_px": 30.0, "fy_px": 30.0, "cx_px": 24.5, "cy_px": 19.5}
+    pts = camera_cloud(depth, 30.0, 30.0, 24.5, 19.5)
+    config = SparsifyConfig(n_lines=8, n_azimuth_bins=6)
+    expected = general_only(pts, camera, config)
+    assert len(expected) and np.all(pts.reshape(-1, 3)[expected, 0] == 5.0)
+    forbid(monkeypatch, "_select_general")
+    np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
+
+
+def test_fast_path_max_range_is_inclusive(monkeypatch: pytest.MonkeyPatch) -> None:
+    depth = np.full((21, 31), 5.0)  # the optical axis pixel (15, 10) is exactly 5 m away
+    pts = camera_cloud(depth, 20.0, 20.0, 15.0, 10.0)
+    config = SparsifyConfig(n_lines=3, n_azimuth_bins=3, max_range_m=5.0)
+    camera = {"fx_px": 20.0, "fy_px": 20.0, "cx_px": 15.0, "cy_px": 10.0}
+    expected = general_only(pts, camera, config)
+    assert expected.tolist() == [10 * 31 + 15]  # the rest are farther
+    forbid(monkeypatch, "_select_general")
+    np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
+
+
+def test_clouds_off_their_rays_take_the_general_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    pts, camera, config = random_case(3)
+    expected = general_only(pts, camera, config)
+    forbid(monkeypatch, "_select_on_rays")
+    # Wrong principal point (0.5 px), a cloud moved off its rays, unorganized and float64 clouds.
+    off = dict(camera, cx_px=camera["cx_px"] + 0.5)
+    np.testing.assert_array_equal(sparsify_indices(pts, config=config, **off), expected)
+    shifted = pts + np.array([0.0, 0.01, 0.0], dtype=np.float32)
+    np.testing.assert_array_equal(
+        sparsify_indices(shifted, config=config, **camera), general_only(shifted, camera, config)
+    )
+    np.testing.assert_array_equal(
+        sparsify_indices(pts.reshape(-1, 3), config=config, image_width_px=pts.shape[1], **camera),
+        expected,
+    )
+    wide = pts.astype(np.float64)
+    np.testing.assert_array_equal(sparsify_indices(wide, config=config, **camera), expected)
+    # Too few sampled points to check (a nearly empty frame).
+    sparse = np.full_like(pts, np.nan)
+    sparse[5, 7] = pts[5, 7] if np.isfinite(pts[5, 7]).all() else [1.0, 0.0, 0.0]
+    np.testing.assert_array_equal(
+        sparsify_indices(sparse, config=config, **camera), general_only(sparse, camera, config)
+    )
+
+
+def test_bad_intrinsics_raise() -> None:
+    pts = np.ones((4, 5, 3), dtype=np.float32)
+    with pytest.raises(ValueError, match="fy_px"):
+        sparsify(pts, fx_px=10.0, fy_px=0.0, cx_px=2.0, cy_px=1.5)
+    with pytest.raises(ValueError, match="cx_px"):
+        sparsify(pts, fx_px=10.0, fy_px=10.0, cx_px=math.nan, cy_px=1.5)
+    with pytest.raises(ValueError, match="cy_px"):
+        sparsify(pts, fx_px=10.0, fy_px=10.0, cx_px=2.0, cy_px=math.inf)
+
+
+def test_fast_path_on_tiny_and_empty_clouds(monkeypatch: pytest.MonkeyPatch) -> None:
+    camera = {"fx_px": 2.0, "fy_px": 2.0, "cx_px": 1.0, "cy_px": 0.5}
+    config = SparsifyConfig(n_lines=2, n_azimuth_bins=None)
+    tiny = camera_cloud(np.array([[1.0, 2.0, np.nan], [3.0, 0.5, 2.0]]), 2.0, 2.0, 1.0, 0.5)
+    expected = general_only(tiny, camera, config)
+    assert len(expected) == 5  # every point in a cell of its own
+    empty = np.zeros((0, 3, 3), dtype=np.float32)
+    assert len(sparsify(empty, config=config, **camera)) == 0
+    forbid(monkeypatch, "_select_general")  # the sample is the whole cloud: checked exhaustively
+    np.testing.assert_array_equal(sparsify_indices(tiny, config=config, **camera), expected)
+    nothing = np.full((2, 3, 3), np.nan, dtype=np.float32)
+    assert len(sparsify(nothing, config=config, **camera)) == 0
