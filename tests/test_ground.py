@@ -87,3 +87,111 @@ def test_terrain_validation() -> None:
         terrain_ground(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="no grid cell"):
         terrain_ground(np.zeros((5, 3)), TerrainConfig(min_points_per_cell=10))
+
+
+def _candidates(sample: np.ndarray, n: int, seed: int, tilt_deg: float | None = 30.0):
+    rng = np.random.default_rng(seed)
+    triples = rng.integers(0, len(sample), size=(n, 3))
+    a, b, c = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    valid = norms > 1e-9
+    normals[valid] /= norms[valid, None]
+    normals[normals[:, 2] < 0] *= -1
+    if tilt_deg is not None:
+        valid &= normals[:, 2] >= np.cos(np.radians(tilt_deg))
+    offsets = -np.einsum("ij,ij->i", normals, a)
+    return normals, offsets, np.flatnonzero(valid)
+
+
+def _forest_floor(n: int, rng: np.random.Generator) -> np.ndarray:
+    xy = rng.uniform(-15, 15, (n, 2))
+    z = 0.07 * xy[:, 0] + 0.2 * np.sin(xy[:, 1] / 3) + rng.normal(0, 0.03, n)
+    ground = np.column_stack([xy, z])
+    trunks = np.vstack(
+        [_trunk(x, y, 0.07 * x, n // 20, rng) for x, y in [(3, 2), (-5, 4), (8, -7)]]
+    )
+    clutter = rng.uniform([-15, -15, 0], [15, 15, 6], (n // 10, 3))
+    return np.vstack([ground, trunks, clutter])
+
+
+@pytest.mark.parametrize(("seed", "tilt"), [(0, 30.0), (1, 30.0), (2, None), (3, 10.0)])
+def test_bounded_scoring_picks_the_same_candidate_as_counting_every_point(
+    seed: int, tilt: float | None
+) -> None:
+    """The box bounds only skip work: the winner (first of the most inliers) is the plain count's."""
+    from pipeline.ground.ransac import _best_candidate, _best_candidate_dense
+
+    rng = np.random.default_rng(seed)
+    sample = _forest_floor(20_000, rng)
+    sample -= sample.mean(axis=0)
+    normals, offsets, valid = _candidates(sample, 1000, seed, tilt)
+    assert len(sample) * len(valid) > 10_000_000  # the bounded path, not the small-problem one
+    for distance in (0.5, 0.2):
+        fast = _best_candidate(sample, normals, offsets, valid, distance)
+        plain = _best_candidate_dense(sample, normals, offsets, valid, distance)
+        assert fast == plain
+
+
+def test_bounded_scoring_breaks_ties_like_counting_every_point() -> None:
+    """A perfectly flat floor: many candidates tie for the most inliers; the first one wins."""
+    from pipeline.ground.ransac import _best_candidate, _best_candidate_dense
+
+    rng = np.random.default_rng(5)
+    flat = np.column_stack([rng.uniform(-10, 10, (40_000, 2)), np.zeros(40_000)])
+    flat[:, :2] = np.round(flat[:, :2], 1)  # a lattice: exact zeros and repeated points
+    blob = rng.normal([2, 2, 1.0], 0.3, (4000, 3))
+    sample = np.vstack([flat, blob])
+    normals, offsets, valid = _candidates(sample, 600, 5)
+    counts = np.count_nonzero(np.abs(sample @ normals[valid].T + offsets[valid]) <= 0.5, axis=0)
+    assert np.count_nonzero(counts == counts.max()) > 1  # there are ties
+    fast = _best_candidate(sample, normals, offsets, valid, 0.5)
+    assert fast == _best_candidate_dense(sample, normals, offsets, valid, 0.5)
+    assert fast == valid[np.argmax(counts)]
+
+
+def test_refit_is_the_total_least_squares_plane_of_the_inliers() -> None:
+    from pipeline.ground.ransac import _refit
+
+    rng = np.random.default_rng(6)
+    points = _forest_floor(100_000, rng) + np.array([1000.0, -2000.0, 50.0])  # far from 0
+    normal = np.array([0.0, 0.0, 1.0])
+    offset = -50.0
+    refit, refit_offset = _refit(points, normal, offset, 0.5, points[:1000].mean(axis=0))
+    inliers = points[np.abs(points @ normal + offset) <= 0.5]
+    centre = inliers.mean(axis=0)
+    expected = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]
+    expected *= np.sign(expected @ normal)
+    np.testing.assert_allclose(refit, expected, atol=1e-12)
+    assert refit_offset == pytest.approx(-expected @ centre, abs=1e-9)
+
+
+def test_ransac_on_a_big_cloud_matches_a_plain_reimplementation() -> None:
+    """End to end, against the straightforward algorithm (count every point, SVD refits)."""
+    rng = np.random.default_rng(7)
+    points = _forest_floor(120_000, rng)
+    cfg = RansacConfig(score_sample=40_000)
+    plane = ransac_ground(points, cfg)
+
+    sample_rng = np.random.default_rng(cfg.seed)
+    sample = points[sample_rng.choice(len(points), cfg.score_sample, replace=False)]
+    centre = sample.mean(axis=0)
+    sample = sample - centre
+    triples = sample_rng.integers(0, len(sample), size=(cfg.iterations, 3))
+    a, b, c = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    normals[normals[:, 2] < 0] *= -1
+    valid = np.flatnonzero(normals[:, 2] >= np.cos(np.radians(cfg.max_tilt_deg)))
+    offsets = -np.einsum("ij,ij->i", normals, a)
+    counts = np.count_nonzero(np.abs(sample @ normals[valid].T + offsets[valid]) <= 0.5, axis=0)
+    best = valid[np.argmax(counts)]
+    normal, offset = normals[best], offsets[best] - normals[best] @ centre
+    for _ in range(cfg.refine_steps):
+        inliers = points[np.abs(points @ normal + offset) <= 0.5]
+        mid = inliers.mean(axis=0)
+        fitted = np.linalg.svd(inliers - mid, full_matrices=False)[2][-1]
+        normal = fitted if fitted @ normal >= 0 else -fitted
+        offset = -normal @ mid
+    np.testing.assert_allclose(plane.normal, normal, atol=1e-12)
+    np.testing.assert_array_equal(plane.ground, np.abs(points @ normal + offset) <= 0.5)

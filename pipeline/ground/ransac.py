@@ -1,4 +1,10 @@
-"""Ground plane by RANSAC (the paper's step: 1000 iterations, 0.5 m threshold)."""
+"""Ground plane by RANSAC (the paper's step: 1000 iterations, 0.5 m threshold).
+
+The best candidate is found exactly (the first with the most sample points within the threshold),
+but without testing every point against every candidate: bounds from boxes of points skip most
+tests (see :func:`_best_candidate`). The refits are total least squares from the inliers' moments,
+one pass over the map each.
+"""
 
 from __future__ import annotations
 
@@ -109,31 +115,261 @@ def ransac_ground(points: npt.ArrayLike, config: RansacConfig | None = None) -> 
         raise ValueError("no candidate plane within the tilt limit; is the map z up?")
     offsets = -np.einsum("ij,ij->i", normals, a)
 
-    best_count, best = -1, -1
-    block = max(1, 20_000_000 // max(len(sample), 1))
-    candidates = np.flatnonzero(valid)
-    for start in range(0, len(candidates), block):
-        idx = candidates[start : start + block]
-        dist = np.abs(sample @ normals[idx].T + offsets[idx])  # (S, B)
-        counts = np.count_nonzero(dist <= cfg.distance_m, axis=0)
-        k = int(np.argmax(counts))
-        if counts[k] > best_count:
-            best_count, best = int(counts[k]), int(idx[k])
+    best = _best_candidate(sample, normals, offsets, np.flatnonzero(valid), cfg.distance_m)
     normal, offset = normals[best], float(offsets[best] - normals[best] @ centre)
     for _ in range(cfg.refine_steps):
-        inliers = pts[np.abs(pts @ normal + offset) <= cfg.distance_m]
-        normal, offset = _least_squares_plane(inliers, normal)
-    ground = np.abs(pts @ normal + offset) <= cfg.distance_m
+        normal, offset = _refit(pts, normal, offset, cfg.distance_m, centre)
+    ground = _slab_mask(pts, normal, offset, cfg.distance_m)
     return GroundPlane(normal=normal, offset=offset, ground=ground)
 
 
-def _least_squares_plane(
-    points: npt.NDArray[np.float64], previous: npt.NDArray[np.float64]
+#: Points per chunk of the passes over the whole map (in cache).
+_CHUNK = 1 << 16
+_REFIT_CHUNK = 1 << 14
+#: Below this many point-candidate tests the plain count is as fast as the boxes.
+_DENSE_LIMIT = 10_000_000
+#: Candidates counted exactly at a time.
+_EXACT_BLOCK = 16
+#: Sides of the finest boxes, in units of the slab half-width, and the number of levels (each
+#: level's boxes are twice the next one's along every axis).
+_FINEST_BOX = (1.0, 1.0, 0.0625)
+_BOX_LEVELS = 3
+
+
+def _slab_mask(
+    points: npt.NDArray[np.float64], normal: npt.NDArray[np.float64], offset: float, distance: float
+) -> npt.NDArray[np.bool_]:
+    """``|points @ normal + offset| <= distance``, chunk by chunk (in cache)."""
+    out = np.empty(len(points), dtype=bool)
+    for start in range(0, len(points), _CHUNK):
+        h = points[start : start + _CHUNK] @ normal
+        h += offset
+        np.abs(h, out=h)
+        np.less_equal(h, distance, out=out[start : start + _CHUNK])
+    return out
+
+
+def _refit(
+    points: npt.NDArray[np.float64],
+    normal: npt.NDArray[np.float64],
+    offset: float,
+    distance: float,
+    origin: npt.NDArray[np.float64],
 ) -> tuple[npt.NDArray[np.float64], float]:
-    """Total-least-squares plane through ``points``, normal oriented like ``previous``."""
-    centre = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
-    normal = vt[-1]
-    if normal @ previous < 0:
-        normal = -normal
-    return normal, float(-normal @ centre)
+    """Total-least-squares plane through the points within ``distance`` of the plane.
+
+    One pass, chunk by chunk: the inliers' first and second moments about ``origin`` (near the
+    points, so that they do not cancel); the normal is the least eigenvector of their scatter
+    matrix (the last right singular vector of the centred inliers), oriented like ``normal``.
+    """
+    n, total, scatter = 0, np.zeros(3), np.zeros((3, 3))
+    for start in range(0, len(points), _REFIT_CHUNK):
+        chunk = points[start : start + _REFIT_CHUNK]
+        h = chunk @ normal
+        h += offset
+        np.abs(h, out=h)
+        weight = (h <= distance).astype(np.float64)
+        part = np.ascontiguousarray((chunk - origin).T)  # (3, m): rows for BLAS
+        weighted = part * weight
+        n += int(weight.sum())
+        total += weighted.sum(axis=1)
+        scatter += weighted @ part.T
+    if n < 3:
+        raise ValueError("fewer than 3 points within the slab to refit the plane")
+    mean = total / n
+    scatter -= n * np.outer(mean, mean)
+    _, vectors = np.linalg.eigh(scatter)
+    refit = vectors[:, 0]
+    if refit @ normal < 0:
+        refit = -refit
+    return refit, float(-refit @ (mean + origin))
+
+
+def _best_candidate(
+    sample: npt.NDArray[np.float64],
+    normals: npt.NDArray[np.float64],
+    offsets: npt.NDArray[np.float64],
+    candidates: npt.NDArray[np.int64],
+    distance: float,
+) -> int:
+    """The first of ``candidates`` with the most ``sample`` points within ``distance``.
+
+    Exact, without testing every point against every candidate. The sample is binned into boxes:
+    a box wholly within a candidate's slab adds all its points to the count, one wholly outside
+    none, and only the points of the boxes the slab cuts are tested one by one. The box counts
+    bound each candidate's count from below and above; the best bound is counted exactly, and the
+    candidates whose upper bound falls short of the best count so far are dropped. Finer boxes
+    (tighter bounds) then sort out the candidates left, until they are all counted or dropped.
+    Small problems are simply counted point by point.
+    """
+    if len(sample) * len(candidates) <= _DENSE_LIMIT:
+        return _best_candidate_dense(sample, normals, offsets, candidates, distance)
+    normals, offsets = normals[candidates], offsets[candidates]
+    alive = np.arange(len(candidates))
+    best_count, best = -1, -1
+    levels = _box_levels(sample, distance)
+    for level, boxes in enumerate(levels):
+        _, cut, lower, upper = boxes.classify(normals[alive], offsets[alive], distance)
+        final = level == len(levels) - 1
+        if final:  # count the rest, best upper bound first, while any can still win
+            order = np.argsort(-upper, kind="stable")
+            order = order[upper[order] >= max(best_count, int(lower.max()))]
+            block = _EXACT_BLOCK
+        else:  # count the best lower bound: a good count, to drop candidates by
+            order, block = np.argsort(-lower, kind="stable")[:1], 1
+        counted = []
+        for start in range(0, len(order), block):
+            chunk = order[start : start + block]
+            chunk = chunk[upper[chunk] >= best_count]
+            if chunk.size == 0:
+                break
+            counts = lower[chunk] + boxes.count_cut(
+                cut[:, chunk], normals[alive[chunk]], offsets[alive[chunk]], distance
+            )
+            counted.append(chunk)
+            for k in np.flatnonzero(counts >= best_count):
+                count, cand = int(counts[k]), int(alive[chunk[k]])
+                if count > best_count or (count == best_count and cand < best):
+                    best_count, best = count, cand
+        keep = upper >= best_count
+        if counted:
+            keep[np.concatenate(counted)] = False
+        alive = alive[keep]
+        if alive.size == 0:
+            break
+    return int(candidates[best])
+
+
+def _best_candidate_dense(
+    sample: npt.NDArray[np.float64],
+    normals: npt.NDArray[np.float64],
+    offsets: npt.NDArray[np.float64],
+    candidates: npt.NDArray[np.int64],
+    distance: float,
+) -> int:
+    best_count, best = -1, -1
+    block = max(1, 20_000_000 // max(len(sample), 1))
+    for start in range(0, len(candidates), block):
+        idx = candidates[start : start + block]
+        dist = np.abs(sample @ normals[idx].T + offsets[idx])  # (S, B)
+        counts = np.count_nonzero(dist <= distance, axis=0)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best_count, best = int(counts[k]), int(idx[k])
+    return best
+
+
+class _Boxes:
+    """One level of boxes over the sorted sample: point ranges, counts and axis-aligned bounds."""
+
+    def __init__(
+        self,
+        points: npt.NDArray[np.float64],
+        sizes: npt.NDArray[np.int64],
+        lo: npt.NDArray[np.float64],
+        hi: npt.NDArray[np.float64],
+        margin: float,
+    ) -> None:
+        self.points, self.sizes = points, sizes
+        # Box sizes as matmul weights: float32 sums are exact below 2**24 points.
+        self.weights = sizes.astype(np.float32 if len(points) < 1 << 24 else np.float64)
+        self.centre32 = (0.5 * (lo + hi)).astype(np.float32)
+        self.half32 = (0.5 * (hi - lo)).astype(np.float32)
+        self.margin = np.float32(margin)
+        self._box_of_point: npt.NDArray[np.int64] | None = None
+
+    @property
+    def box_of_point(self) -> npt.NDArray[np.int64]:
+        if self._box_of_point is None:
+            self._box_of_point = np.repeat(np.arange(len(self.sizes)), self.sizes)
+        return self._box_of_point
+
+    def classify(
+        self, normals: npt.NDArray[np.float64], offsets: npt.NDArray[np.float64], distance: float
+    ) -> tuple[
+        npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.int64], npt.NDArray[np.int64]
+    ]:
+        """(boxes, planes) masks: box wholly within ``distance`` of the plane, box cut by the slab;
+        and per plane, the points of its inside boxes (a lower bound of its count) and of its
+        inside and cut boxes (an upper bound).
+
+        In float32, a few boxes at a time (in cache); the margin covers the rounding, so a box is
+        only called inside (or left out) when every one of its points is, and the per-point test
+        stays float64.
+        """
+        n_boxes, n_planes = len(self.sizes), len(normals)
+        inside = np.empty((n_boxes, n_planes), dtype=bool)
+        cut = np.empty((n_boxes, n_planes), dtype=bool)
+        normals32 = np.ascontiguousarray(normals.T, dtype=np.float32)
+        abs_normals32 = np.abs(normals32)
+        offsets32 = offsets.astype(np.float32)
+        rows = max(1, (1 << 16) // max(n_planes, 1))
+        d = np.float32(distance)
+        lower = np.zeros(n_planes, dtype=self.weights.dtype)
+        reach = np.zeros(n_planes, dtype=self.weights.dtype)
+        for start in range(0, n_boxes, rows):
+            stop = min(start + rows, n_boxes)
+            mid = self.centre32[start:stop] @ normals32
+            mid += offsets32
+            np.abs(mid, out=mid)
+            rad = self.half32[start:stop] @ abs_normals32
+            rad += self.margin
+            far = mid - rad  # nearest distance of the box from the plane
+            mid += rad  # farthest
+            box_in, box_reach = inside[start:stop], cut[start:stop]
+            np.less_equal(mid, d, out=box_in)
+            np.less_equal(far, d, out=box_reach)
+            weights = self.weights[start:stop]
+            lower += weights @ box_in
+            reach += weights @ box_reach
+        cut ^= inside  # inside boxes are within reach too
+        return inside, cut, np.rint(lower).astype(np.int64), np.rint(reach).astype(np.int64)
+
+    def count_cut(
+        self,
+        cut: npt.NDArray[np.bool_],
+        normals: npt.NDArray[np.float64],
+        offsets: npt.NDArray[np.float64],
+        distance: float,
+    ) -> npt.NDArray[np.int64]:
+        """Per plane, the points of its cut boxes within ``distance`` (the per-point test)."""
+        tested = np.flatnonzero(np.any(cut, axis=1)[self.box_of_point])
+        near = np.abs(self.points[tested] @ normals.T + offsets) <= distance
+        near &= cut[self.box_of_point[tested]]
+        return np.count_nonzero(near, axis=0)
+
+
+def _box_levels(sample: npt.NDArray[np.float64], distance: float) -> list[_Boxes]:
+    """The sample sorted once so that the boxes of every level are runs of it.
+
+    Each level halves the boxes of the one before along every axis, so a point's key is its
+    coarsest box followed by one octant bit triple per finer level.
+    """
+    fine = np.floor((sample - sample.min(axis=0)) / (distance * np.asarray(_FINEST_BOX)))
+    fine = fine.astype(np.int64)
+    shift = _BOX_LEVELS - 1
+    coarse = fine >> shift
+    dims = coarse.max(axis=0) + 1
+    key = (coarse[:, 0] * dims[1] + coarse[:, 1]) * dims[2] + coarse[:, 2]
+    for bit in range(shift - 1, -1, -1):
+        octant = (fine >> bit) & 1
+        key = (key << 3) | (octant[:, 0] << 2) | (octant[:, 1] << 1) | octant[:, 2]
+    order = np.argsort(key)  # any order within a box will do
+    key, points = key[order], sample[order]
+    # Far above the float32 rounding of the box bounds and products (the sample is centred, so
+    # its extent sets the scale), so the classification is rigorous.
+    margin = 1e-5 * (1.0 + 3.0 * float(np.abs(sample).max()))
+    # The finest boxes from the points, each coarser level from the boxes of the next one.
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    sizes = np.diff(np.r_[starts, len(key)])
+    box_key = key[starts]
+    lo = np.minimum.reduceat(points, starts, axis=0)
+    hi = np.maximum.reduceat(points, starts, axis=0)
+    levels = [_Boxes(points, sizes, lo, hi, margin)]
+    for _ in range(shift):
+        box_key >>= 3
+        first = np.flatnonzero(np.r_[True, box_key[1:] != box_key[:-1]])
+        box_key, sizes = box_key[first], np.add.reduceat(sizes, first)
+        lo, hi = np.minimum.reduceat(lo, first, axis=0), np.maximum.reduceat(hi, first, axis=0)
+        levels.append(_Boxes(points, sizes, lo, hi, margin))
+    return levels[::-1]
