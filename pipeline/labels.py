@@ -12,6 +12,18 @@ The axis-aligned box of a rigidly transformed point set is the box of its transf
 vertices (a linear function takes its extremes at vertices), so :func:`prepare_clusters` reduces
 each cluster to its hull once and the per-frame work is tiny. Frame points are counted inside a box
 by sorting the frame's finite points by x once and testing only the x-slice of each box.
+
+Organized frames with known intrinsics. A stereo frame ``(H, W, 3)`` is back-projected through a
+pinhole camera, so the point at row ``v``, column ``u`` lies (nearly) on that pixel's ray: its
+projection ``(cx - fx * y / x, cy - fy * z / x)`` is within a small fraction of a pixel of
+``(u, v)`` (1e-4 px for a float32 frame). Given ``fx_px``, ``fy_px``, ``cx_px`` and ``cy_px``, :func:`frame_labels` measures, once
+per frame, the largest such offset over the frame's points in front of the camera (columns and
+rows separately), projects each box's corners and tests only the pixels of the box's projected
+rectangle widened by that offset (plus a rounding margin), clamped to the image. The window holds
+every point the box contains whatever the offsets are (large offsets just widen it), so the counts
+are those of the full test, without sorting the frame. Boxes reaching behind the camera are
+clipped at the frame's nearest point in front of it; when the frame has points at ``x <= 0``
+such boxes are counted over the whole frame instead, as are all boxes of unorganized frames.
 """
 
 from __future__ import annotations
@@ -213,11 +225,165 @@ def _count_inside(box: Box3D, by_x: FloatArray) -> int:
     return int(np.count_nonzero(box.contains(by_x[lo:hi]))) if hi > lo else 0
 
 
+@dataclass(frozen=True)
+class _Pinhole:
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def _pinhole(
+    fx_px: float | None, fy_px: float | None, cx_px: float | None, cy_px: float | None
+) -> _Pinhole | None:
+    """The camera of the window test; None unless all four intrinsics are given."""
+    values = (fx_px, fy_px, cx_px, cy_px)
+    if any(v is None for v in values):
+        return None
+    for name, v in zip(("fx_px", "fy_px", "cx_px", "cy_px"), values, strict=True):
+        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+            raise ValueError(f"{name} must be a number, got {v!r}")
+        if not math.isfinite(float(v)) or (name in ("fx_px", "fy_px") and float(v) <= 0):
+            raise ValueError(f"{name} must be finite (and > 0 for fx_px, fy_px), got {v!r}")
+    fx, fy, cx, cy = (float(v) for v in values)  # type: ignore[arg-type]
+    return _Pinhole(fx, fy, cx, cy)
+
+
+@dataclass(frozen=True)
+class _RayOffsets:
+    """Per organized frame: how far its points in front of the camera lie off their pixels."""
+
+    margin_u: float  # px: |column - projected u| of every point with x > 0, plus rounding
+    margin_v: float  # px: the same for rows
+    min_x: float  # least x > 0 of a point (inf for none)
+    any_behind: bool  # some point has x <= 0
+
+
+def _ray_offsets(points: npt.NDArray[np.generic], cam: _Pinhole) -> _RayOffsets | None:
+    """Offsets of an organized ``(H, W, 3)`` frame; None when they are not finite.
+
+    The ratios ``y / x`` and ``z / x`` are computed in the frame's precision (float32 for a
+    float32 frame: off by at most 2**-24 relative), their extremes per column and per row are
+    exact, and the offsets at those extremes are taken in float64. So the true largest offset
+    ``d`` exceeds the computed one by less than ``2**-23 * (|c| + n + d)`` px (``c`` the
+    principal point, ``n`` the image size); the margins add ``1e-5 * (|c| + n + d)``, over 80
+    times that, and 1 px for the float64 projection of the box corners.
+    """
+    dtype = np.float32 if points.dtype == np.float32 else np.float64
+    height, width = points.shape[:2]
+    flat = np.asarray(points, dtype=dtype).reshape(-1, 3)
+    x, y, z = np.ascontiguousarray(flat.T).reshape(3, height, width)  # contiguous planes
+    with np.errstate(all="ignore"):
+        any_behind = bool(np.any(x <= 0))
+        if any_behind:
+            x = np.where(x > 0, x, np.nan)  # NaN is skipped by fmax / fmin
+        min_x = float(np.fmin.reduce(x, axis=None))
+        ratio = np.divide(y, x)
+        col_extremes = (np.fmin.reduce(ratio, axis=0), np.fmax.reduce(ratio, axis=0))
+        np.divide(z, x, out=ratio)
+        row_extremes = (np.fmin.reduce(ratio, axis=1), np.fmax.reduce(ratio, axis=1))
+        offsets = []
+        for extremes, f, c, n in (
+            (col_extremes, cam.fx, cam.cx, width),
+            (row_extremes, cam.fy, cam.cy, height),
+        ):
+            index = np.arange(n, dtype=np.float64)  # |index - (c - f * ratio)|, per extreme
+            dev = [np.abs(index - c + f * e.astype(np.float64)) for e in extremes]
+            offsets.append(float(np.fmax.reduce(np.concatenate(dev))))
+    du, dv = offsets
+    if not (math.isfinite(du) and math.isfinite(dv)):  # no point in front, or overflow
+        return None
+    return _RayOffsets(
+        du + 1.0 + 1e-5 * (abs(cam.cx) + width + du),
+        dv + 1.0 + 1e-5 * (abs(cam.cy) + height + dv),
+        min_x,
+        any_behind,
+    )
+
+
+def _span(lo: float, hi: float, margin: float, n: int) -> tuple[int, int]:
+    """Pixel indices ``[a, b)`` of ``[lo - margin, hi + margin]`` (widened for rounding) in 0..n."""
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return 0, n
+    margin += 1e-9 * (abs(lo) + abs(hi))
+    a, b = lo - margin, hi + margin
+    if b < 0 or a >= n:
+        return 0, 0
+    return max(0, math.ceil(a)), min(n, math.floor(b) + 1)
+
+
+class _Counter:
+    """Counts a frame's points inside boxes (exactly :meth:`Box3D.contains`), lazily set up."""
+
+    def __init__(self, points: npt.NDArray[np.generic], cam: _Pinhole | None) -> None:
+        self._points = points
+        self._cam = cam if points.ndim == 3 and points.size else None
+        self._by_x: FloatArray | None = None
+        self._offsets: _RayOffsets | None = None
+        self._offsets_done = False
+
+    def _sorted(self) -> FloatArray:
+        if self._by_x is None:
+            self._by_x = _sorted_by_x(self._points)
+        return self._by_x
+
+    def _window(self, box: Box3D) -> tuple[slice, slice] | None:
+        """Rows and columns holding every point inside ``box``; None: test the whole frame."""
+        if self._cam is None:
+            return None
+        if not self._offsets_done:
+            self._offsets = _ray_offsets(self._points, self._cam)
+            self._offsets_done = True
+        off, cam = self._offsets, self._cam
+        if off is None:
+            return None
+        # The region contains() accepts, widened by far more than its float64 rounding.
+        (x0, x1), (y0, y1), (z0, z1) = (
+            (c - h - s, c + h + s)
+            for c, h in ((box.x, box.dx / 2), (box.y, box.dy / 2), (box.z, box.dz / 2))
+            for s in (1e-9 * (1.0 + abs(c) + h),)
+        )
+        if x0 <= 0 and off.any_behind:
+            return None
+        near = max(x0, off.min_x)  # every point inside the box with x > 0 has x >= near
+        height, width = self._points.shape[:2]
+        if not near <= x1:
+            return slice(0, 0), slice(0, 0)
+        ry = (y0 / near, y0 / x1, y1 / near, y1 / x1)  # y / x is extreme at the corners
+        rz = (z0 / near, z0 / x1, z1 / near, z1 / x1)
+        cols = _span(cam.cx - cam.fx * max(ry), cam.cx - cam.fx * min(ry), off.margin_u, width)
+        rows = _span(cam.cy - cam.fy * max(rz), cam.cy - cam.fy * min(rz), off.margin_v, height)
+        return slice(*rows), slice(*cols)
+
+    def count(self, box: Box3D) -> int:
+        window = self._window(box)
+        if window is None:
+            return _count_inside(box, self._sorted())
+        rows, cols = window
+        if rows.start >= rows.stop or cols.start >= cols.stop:
+            return 0
+        cut = np.asarray(self._points[rows, cols], dtype=np.float64)  # contains() casts so too
+        inside = box.contains(cut.reshape(-1, 3))
+        return int(np.count_nonzero(inside))
+
+
+def _frame_array(frame_points: npt.ArrayLike) -> npt.NDArray[np.generic]:
+    pts = np.asarray(frame_points)
+    if pts.shape[-1:] != (3,) or pts.ndim not in (2, 3):
+        raise ValueError(f"frame points must have shape (H, W, 3) or (N, 3), got {pts.shape}")
+    return pts
+
+
 def frame_labels(
     hulls: Mapping[int, npt.ArrayLike],
     pose_world_camera: npt.ArrayLike,
     frame_points: npt.ArrayLike,
     config: LabelConfig | None = None,
+    *,
+    fx_px: float | None = None,
+    fy_px: float | None = None,
+    cx_px: float | None = None,
+    cy_px: float | None = None,
 ) -> tuple[FrameLabel, ...]:
     """The labels of one frame: visible clusters' axis-aligned boxes in the camera frame.
 
@@ -230,6 +396,11 @@ def frame_labels(
     frame_points : array-like of shape (H, W, 3) or (N, 3)
         The frame's stereo points (m) in the camera frame; NaN rows (no depth) are ignored.
     config : LabelConfig, default=LabelConfig()
+    fx_px, fy_px, cx_px, cy_px : float, optional
+        Pinhole intrinsics (px) of an organized frame (``u = cx - fx * y / x``,
+        ``v = cy - fy * z / x``). With all four, each box is tested only over the pixels of its
+        projected rectangle (see the module notes); the counts are the same as without them.
+        Partial intrinsics, or an (N, 3) frame, test the whole frame.
 
     Returns
     -------
@@ -239,11 +410,12 @@ def frame_labels(
         (every x <= 0), or when fewer than ``config.min_points_inside`` frame points are inside.
     """
     config = LabelConfig() if config is None else config
-    by_x = _sorted_by_x(frame_points)  # validates the frame; sorted once for every box
+    cam = _pinhole(fx_px, fy_px, cx_px, cy_px)
+    counter = _Counter(_frame_array(frame_points), cam)  # validates the frame
     boxes = cluster_boxes(hulls, pose_world_camera).items()
     in_front = [(c, b) for c, b in boxes if b.x + b.dx / 2 > 0]
     near = [(c, b) for c, b in in_front if math.hypot(b.x, b.y) <= config.max_range_m]
-    counted = [FrameLabel(c, b, _count_inside(b, by_x)) for c, b in near]
+    counted = [FrameLabel(c, b, counter.count(b)) for c, b in near]
     return tuple(f for f in counted if f.points_inside >= config.min_points_inside)
 
 
@@ -254,12 +426,17 @@ class _FrameTask:
     hulls: Mapping[int, FloatArray]
     load_frame: Callable[[int], npt.NDArray[np.floating]]
     config: LabelConfig
+    camera: tuple[float | None, float | None, float | None, float | None]
 
 
 def _run_frame(task: _FrameTask) -> tuple[FrameLabel, ...]:
     if not task.hulls:  # nothing near this frame: skip loading it
         return ()
-    return frame_labels(task.hulls, task.pose, task.load_frame(task.index), task.config)
+    fx, fy, cx, cy = task.camera
+    frame = task.load_frame(task.index)
+    return frame_labels(
+        task.hulls, task.pose, frame, task.config, fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy
+    )
 
 
 def _near(
@@ -294,6 +471,10 @@ def label_sequence(
     config: LabelConfig | None = None,
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
+    fx_px: float | None = None,
+    fy_px: float | None = None,
+    cx_px: float | None = None,
+    cy_px: float | None = None,
 ) -> tuple[tuple[FrameLabel, ...], ...]:
     """:func:`frame_labels` for every frame of a sequence, frame-parallel.
 
@@ -311,12 +492,17 @@ def label_sequence(
     executor : Executor, default=SerialExecutor()
     on_progress : callable of (done, total), optional
         Called after each frame (see :class:`~pipeline.executor.Executor`).
+    fx_px, fy_px, cx_px, cy_px : float, optional
+        Pinhole intrinsics of the frames (px), for the faster, identical count of organized
+        frames (see :func:`frame_labels`).
 
     Returns
     -------
     tuple of K tuples of FrameLabel, in frame order
     """
     config = LabelConfig() if config is None else config
+    _pinhole(fx_px, fy_px, cx_px, cy_px)  # validates them here rather than in every worker
+    camera = (fx_px, fy_px, cx_px, cy_px)
     pose_arr = np.asarray(poses, dtype=np.float64)
     if pose_arr.ndim != 3 or pose_arr.shape[1:] != (4, 4):
         raise ValueError(f"poses must have shape (K, 4, 4), got {pose_arr.shape}")
@@ -329,7 +515,9 @@ def label_sequence(
     for k, pose in enumerate(pose_arr):
         check_transform(pose, name=f"pose of frame {k}")
     near = _near(clean, pose_arr, config.max_range_m)
-    tasks = [_FrameTask(k, pose, near[k], load_frame, config) for k, pose in enumerate(pose_arr)]
+    tasks = [
+        _FrameTask(k, pose, near[k], load_frame, config, camera) for k, pose in enumerate(pose_arr)
+    ]
     runner = SerialExecutor() if executor is None else executor
     return tuple(runner.map(_run_frame, tasks, on_progress=on_progress))
 

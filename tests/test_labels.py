@@ -271,3 +271,194 @@ def test_frames_with_no_tree_in_range_are_not_loaded() -> None:
 
     assert label_sequence(hulls, edge, load) == ((),)
     assert loaded == [0]
+
+
+# --- organized frames with intrinsics: the projected-window count ----------------------------
+
+FX, FY, CX, CY = 52.0, 48.0, 41.5, 22.0
+INTRINSICS = {"fx_px": FX, "fy_px": FY, "cx_px": CX, "cy_px": CY}
+
+
+def back_projected(
+    seed: int, height: int = 45, width: int = 80, *, dtype: type = np.float32, noise: float = 0.0
+) -> np.ndarray:
+    """An organized frame: random depths (NaN holes) on the rays of the pixels (``u = cx - fx *
+    y / x``), optionally pushed off them by ``noise`` metres."""
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(0.5, 12.0, (height, width))
+    depth[rng.random((height, width)) < 0.25] = np.nan
+    u, v = np.arange(width)[None, :], np.arange(height)[:, None]
+    pts = np.stack([depth, depth * (CX - u) / FX, depth * (CY - v) / FY], axis=-1)
+    pts[..., 1:] += rng.normal(0.0, noise, pts[..., 1:].shape) if noise else 0.0
+    return pts.astype(dtype)
+
+
+def mixed_hulls(frame: np.ndarray, seed: int) -> dict[int, np.ndarray]:
+    """Clusters for an identity pose: subsets of the frame's own points (box faces through frame
+    points), random blobs in view, and blobs reaching behind the camera (x <= 0)."""
+    rng = np.random.default_rng(seed)
+    flat = frame.reshape(-1, 3).astype(np.float64)
+    finite = flat[np.all(np.isfinite(flat), axis=1)]
+    clusters: dict[int, np.ndarray] = {}
+    for cid in range(12):
+        clusters[cid] = finite[rng.choice(len(finite), int(rng.integers(1, 40)))]
+    for cid in range(12, 24):
+        centre = rng.uniform([0.5, -6.0, -4.0], [12.0, 6.0, 4.0])
+        clusters[cid] = centre + rng.normal(0.0, rng.uniform(0.05, 2.0), (30, 3))
+    for cid in range(24, 30):  # straddling the camera plane
+        clusters[cid] = rng.uniform([-2.0, -3.0, -2.0], [1.5, 3.0, 2.0], (20, 3))
+    points = np.vstack(list(clusters.values()))
+    labels = np.concatenate([np.full(len(v), k) for k, v in clusters.items()])
+    return prepare_clusters(points, labels, list(clusters))
+
+
+EVERY_BOX = LabelConfig(max_range_m=math.inf, min_points_inside=0)
+
+
+def sorts(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Records every full-frame sort (the general path) of :func:`frame_labels`."""
+    import pipeline.labels as labels_module
+
+    calls: list[int] = []
+    original = labels_module._sorted_by_x
+
+    def spy(points: np.ndarray) -> np.ndarray:
+        calls.append(1)
+        return original(points)
+
+    monkeypatch.setattr(labels_module, "_sorted_by_x", spy)
+    return calls
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_window_count_equals_full_count(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    dtype = np.float32 if seed % 2 == 0 else np.float64
+    frame = back_projected(seed, dtype=dtype, noise=0.002 if seed >= 4 else 0.0)
+    hulls = mixed_hulls(frame, seed)
+    full = frame_labels(hulls, np.eye(4), frame, EVERY_BOX)
+    assert sum(f.points_inside > 0 for f in full) >= 12  # boxes with points, faces on points
+    calls = sorts(monkeypatch)
+    tested: list[int] = []
+    contains = Box3D.contains
+
+    def spy(box: Box3D, points: np.ndarray) -> np.ndarray:
+        tested.append(len(points))
+        return contains(box, points)
+
+    monkeypatch.setattr(Box3D, "contains", spy)
+    assert frame_labels(hulls, np.eye(4), frame, EVERY_BOX, **INTRINSICS) == full
+    assert calls == []  # no box needed the whole frame
+    assert sum(tested) < len(full) * frame.size // 3  # boxes cut by the image borders
+    # A box around one frame point is tested over a few pixels around it.
+    row, col = np.argwhere(np.isfinite(frame[..., 0]))[len(tested)]
+    one = {0: frame[row, col][None].astype(np.float64)}
+    tested.clear()
+    (label,) = frame_labels(one, np.eye(4), frame, EVERY_BOX, **INTRINSICS)
+    assert label.points_inside >= 1 and tested[0] <= 9
+    monkeypatch.setattr(Box3D, "contains", contains)
+    # Moved and turned cameras: boxes cut by the image borders and by the camera plane.
+    for k in range(4):
+        pose = yaw_pose(25.0 * k - 40.0, (0.3 * k, -0.2 * k, 0.1))
+        want = frame_labels(hulls, pose, frame, EVERY_BOX)
+        assert frame_labels(hulls, pose, frame, EVERY_BOX, **INTRINSICS) == want
+    # Default config (range, visibility) too.
+    assert frame_labels(hulls, np.eye(4), frame, **INTRINSICS) == frame_labels(
+        hulls, np.eye(4), frame
+    )
+
+
+def test_window_count_with_points_behind_or_off_their_rays(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    frame = back_projected(7)
+    hulls = mixed_hulls(frame, 7)
+    # Points behind the camera: boxes crossing x = 0 are counted over the whole frame.
+    behind = frame.copy()
+    behind[3, 5:40] = np.column_stack(
+        [np.linspace(-1.5, 0.0, 35), np.linspace(-2, 2, 35), np.zeros(35)]
+    )
+    want = frame_labels(hulls, np.eye(4), behind, EVERY_BOX)
+    assert any(f.points_inside > 0 and f.box.x - f.box.dx / 2 <= 0 for f in want)
+    calls = sorts(monkeypatch)
+    assert frame_labels(hulls, np.eye(4), behind, EVERY_BOX, **INTRINSICS) == want
+    assert len(calls) == 1
+    # Intrinsics that do not match the frame (points far off their pixels' rays): wider windows,
+    # same counts.
+    wrong = {**INTRINSICS, "cx_px": CX + 7.0, "fy_px": FY * 0.8}
+    assert frame_labels(hulls, np.eye(4), frame, EVERY_BOX, **wrong) == frame_labels(
+        hulls, np.eye(4), frame, EVERY_BOX
+    )
+    shuffled = frame.reshape(-1, 3)[np.random.default_rng(0).permutation(frame.size // 3)]
+    shuffled = shuffled.reshape(frame.shape)
+    assert frame_labels(hulls, np.eye(4), shuffled, EVERY_BOX, **INTRINSICS) == frame_labels(
+        hulls, np.eye(4), shuffled, EVERY_BOX
+    )
+    # A tiny x: the offsets overflow float32, the whole frame is counted.
+    tiny = frame.copy()
+    tiny[0, 0] = [1e-38, 5.0, 0.0]
+    assert frame_labels(hulls, np.eye(4), tiny, EVERY_BOX, **INTRINSICS) == frame_labels(
+        hulls, np.eye(4), tiny, EVERY_BOX
+    )
+    # All NaN; no point in front of the camera.
+    for empty in (np.full_like(frame, np.nan), -np.abs(frame)):
+        assert frame_labels(hulls, np.eye(4), empty, EVERY_BOX, **INTRINSICS) == frame_labels(
+            hulls, np.eye(4), empty, EVERY_BOX
+        )
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_window_count_random_small_frames(seed: int) -> None:
+    """Many small frames of random size, camera and box: the window never loses a point."""
+    rng = np.random.default_rng(100 + seed)
+    height, width = (int(n) for n in rng.integers(1, 30, 2))
+    fx, fy = rng.uniform(5.0, 60.0, 2)
+    cx, cy = rng.uniform(-3.0, width + 3.0), rng.uniform(-3.0, height + 3.0)
+    depth = rng.uniform(0.2, 8.0, (height, width))
+    depth[rng.random((height, width)) < 0.2] = np.nan
+    u, v = np.arange(width)[None, :], np.arange(height)[:, None]
+    frame = np.stack([depth, depth * (cx - u) / fx, depth * (cy - v) / fy], axis=-1)
+    frame = frame.astype(np.float32 if seed % 3 else np.float64)
+    camera = {"fx_px": fx, "fy_px": fy, "cx_px": cx, "cy_px": cy}
+    finite = frame.reshape(-1, 3)[np.all(np.isfinite(frame.reshape(-1, 3)), axis=1)]
+    clusters = [rng.uniform(-3.0, 9.0, (int(rng.integers(1, 9)), 3)) for _ in range(20)]
+    if len(finite):
+        clusters += [finite[rng.choice(len(finite), int(rng.integers(1, 4)))] for _ in range(20)]
+    points = np.vstack(clusters).astype(np.float64)
+    labels = np.concatenate([np.full(len(c), k) for k, c in enumerate(clusters)])
+    hulls = prepare_clusters(points, labels, list(range(len(clusters))))
+    pose = yaw_pose(float(rng.uniform(-30, 30)))
+    for p in (np.eye(4), pose):
+        want = frame_labels(hulls, p, frame, EVERY_BOX)
+        assert frame_labels(hulls, p, frame, EVERY_BOX, **camera) == want
+
+
+def test_intrinsics_arguments() -> None:
+    frame = back_projected(1)
+    hulls = mixed_hulls(frame, 1)
+    want = frame_labels(hulls, np.eye(4), frame, EVERY_BOX)
+    # Partial intrinsics and unorganized frames take the general path.
+    assert frame_labels(hulls, np.eye(4), frame, EVERY_BOX, fx_px=FX, cx_px=CX) == want
+    flat = frame.reshape(-1, 3)
+    assert frame_labels(hulls, np.eye(4), flat, EVERY_BOX, **INTRINSICS) == want
+    for bad in ({"fx_px": 0.0}, {"fy_px": -1.0}, {"cx_px": math.nan}, {"cy_px": math.inf}):
+        with pytest.raises(ValueError, match="finite"):
+            frame_labels(hulls, np.eye(4), frame, **{**INTRINSICS, **bad})
+        with pytest.raises(ValueError, match="finite"):
+            label_sequence(hulls, np.eye(4)[None], lambda k: frame, **{**INTRINSICS, **bad})
+    with pytest.raises(ValueError, match="number"):
+        frame_labels(hulls, np.eye(4), frame, **{**INTRINSICS, "fx_px": "52"})  # type: ignore[arg-type]
+
+
+def test_label_sequence_with_intrinsics(tmp_path: Path) -> None:
+    frame = back_projected(2)
+    hulls = mixed_hulls(frame, 2)
+    poses = np.array([yaw_pose(8.0 * k - 12.0, (0.2 * k, 0.0, 0.0)) for k in range(4)])
+    store = ArrayStore(tmp_path / "seq")
+    for k in range(len(poses)):
+        store.write_frame(k, back_projected(10 + k))
+    loader = StoredFrames(str(store.root)).points
+    want = label_sequence(hulls, poses, loader)
+    assert sum(len(f) for f in want) > 0
+    assert label_sequence(hulls, poses, loader, **INTRINSICS) == want
+    with ProcessPoolExecutor(2) as pool:
+        assert label_sequence(hulls, poses, loader, executor=pool, **INTRINSICS) == want

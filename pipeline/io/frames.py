@@ -33,4 +33,5 @@ class StoredFrames:
         return points, colors
 
     def points(self, index: int) -> npt.NDArray[np.float32]:
-        return self(index)[0]
+        """Only the points of frame ``index`` (the colours are neither read nor verified)."""
+        return np.asarray(ArrayStore(self.root).read(frame_key(self.kind, index, "points")))
