@@ -12,7 +12,7 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.api.errors import install_error_handlers
-from app.api.routes import audit, auth, clusters, datasets, health, jobs, sequences, users
+from app.api.routes import audit, auth, clusters, datasets, health, jobs, review, sequences, users
 from app.runtime import Runtime
 from app.settings import Settings, get_settings
 
@@ -53,7 +53,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         lifespan=lifespan,
     )
     install_error_handlers(app)
-    for module in (health, auth, users, sequences, clusters, datasets, jobs, audit):
+    for module in (health, auth, users, sequences, clusters, review, datasets, jobs, audit):
         app.include_router(module.router)
     _mount_dashboard(app)
     return app

@@ -14,6 +14,7 @@ from app.models.cluster import (
     ClusterStatus,
     LabelSet,
     LabelSetPublic,
+    ReviewProgress,
 )
 from app.models.common import utcnow
 from app.models.dataset import Dataset, DatasetPublic, ModelRun, ModelRunPublic
@@ -52,6 +53,7 @@ __all__ = [
     "LabelSetPublic",
     "ModelRun",
     "ModelRunPublic",
+    "ReviewProgress",
     "Role",
     "Sequence",
     "SequenceCreate",

@@ -23,6 +23,15 @@ class AuditEvent(SQLModel, table=True):
     before: dict[str, Any] | None = Field(default=None, sa_type=JSONType)
     after: dict[str, Any] | None = Field(default=None, sa_type=JSONType)
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime, index=True)
+    undone_at: datetime | None = Field(
+        default=None, sa_type=UTCDateTime, description="When its user undid it (None: in effect)."
+    )
+    undo_of_id: int | None = Field(
+        default=None,
+        foreign_key="audit_event.id",
+        ondelete="SET NULL",
+        description="For review.undo and review.redo events: the event undone or redone.",
+    )
 
 
 class AuditEventPublic(SQLModel):
@@ -34,3 +43,5 @@ class AuditEventPublic(SQLModel):
     before: dict[str, Any] | None
     after: dict[str, Any] | None
     created_at: datetime
+    undone_at: datetime | None
+    undo_of_id: int | None

@@ -48,6 +48,11 @@ class ClusterSet(SQLModel, table=True):
     algorithm: str = Field(default="dbscan", max_length=64)
     params: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
     cluster_count: int = Field(default=0, ge=0)
+    labels_version: int = Field(
+        default=0,
+        ge=0,
+        description="Version of the run's labels array (bumped by every edit of point labels).",
+    )
     parent_id: int | None = Field(default=None, foreign_key="cluster_set.id", ondelete="SET NULL")
     job_id: int | None = Field(default=None, foreign_key="job.id", ondelete="SET NULL")
     created_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
@@ -60,6 +65,7 @@ class ClusterSetPublic(SQLModel):
     algorithm: str
     params: dict[str, Any]
     cluster_count: int
+    labels_version: int
     parent_id: int | None
     created_at: datetime
 
@@ -99,6 +105,7 @@ class Cluster(ClusterBase, table=True):
     )
     reviewed_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
     reviewed_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
+    note: str = Field(default="", max_length=500, description="Why an edit changed it, if it did.")
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
 
     @property
@@ -131,6 +138,21 @@ class ClusterPublic(SQLModel):
     carried_from_id: int | None
     reviewed_by_id: int | None
     reviewed_at: datetime | None
+    note: str
+
+
+class ReviewProgress(SQLModel):
+    """Review counts of a sequence's latest run (clusters without points of their own left out)."""
+
+    sequence_id: int
+    cluster_set_id: int | None
+    review_complete: bool
+    proposed: int = 0
+    accepted: int = 0
+    deleted: int = 0
+    candidate: int = 0
+    reviewed: int = Field(default=0, description="Accepted plus deleted.")
+    remaining: int = Field(default=0, description="Proposed clusters still to review.")
 
 
 class LabelSet(SQLModel, table=True):

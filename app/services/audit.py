@@ -18,6 +18,7 @@ def record(
     object_id: int | None,
     before: dict[str, Any] | None = None,
     after: dict[str, Any] | None = None,
+    undo_of_id: int | None = None,
 ) -> AuditEvent:
     event = AuditEvent(
         user_id=user_id,
@@ -26,6 +27,7 @@ def record(
         object_id=object_id,
         before=before,
         after=after,
+        undo_of_id=undo_of_id,
     )
     session.add(event)
     return event

@@ -209,9 +209,9 @@ def _carry_over(
     counts = {"carried": 0, "redrawn": 0, "unmatched": 0}
     if previous is None or previous.id is None:
         return counts
-    old = [
+    old = [  # rows without points (merged away, undone drawings) carry nothing
         c for c in list_clusters(session, cluster_set_id=previous.id)
-        if c.status in REVIEWED or c.source == ClusterSource.manual
+        if (c.status in REVIEWED or c.source == ClusterSource.manual) and c.point_count > 0
     ]  # fmt: skip
     taken: set[int] = set()
     next_label = len(rows)

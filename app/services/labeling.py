@@ -13,10 +13,15 @@ from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import InvalidInput, NotFound
 from app.services.sequences import get_sequence
-from app.services.storage import ProgressCallback, sequence_store, storage_errors
+from app.services.storage import (
+    ProgressCallback,
+    current_labels_key,
+    sequence_store,
+    storage_errors,
+)
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.io.frames import StoredFrames
-from pipeline.io.layout import MAP_POINTS_KEY, POSES_KEY, clusterset_labels_key, label_set_key
+from pipeline.io.layout import MAP_POINTS_KEY, POSES_KEY, label_set_key
 from pipeline.labels import LabelConfig, label_sequence, labels_to_array, prepare_clusters
 from pipeline.sparsify import SparsifyConfig, StoredFrameSparsifier
 
@@ -81,11 +86,12 @@ def generate_labels(
     store = sequence_store(data_dir, sequence)
     with storage_errors():
         points = np.asarray(store.read(MAP_POINTS_KEY), dtype=np.float64)
-        labels = np.asarray(store.read(clusterset_labels_key(run.id)))
+        labels = np.asarray(store.read(current_labels_key(run)))
         poses = np.asarray(store.read(POSES_KEY))
     by_label = {c.label: c for c in accepted}
     hulls = prepare_clusters(points, labels, sorted(by_label))
     config = LabelConfig(max_range_m=params.max_range_m, min_points_inside=params.min_points_inside)
+    calib = sequence.calibration
     with storage_errors():
         per_frame = label_sequence(
             hulls,
@@ -94,6 +100,10 @@ def generate_labels(
             config=config,
             executor=executor,
             on_progress=on_progress,
+            fx_px=calib.get("fx"),
+            fy_px=calib.get("fy"),
+            cx_px=calib.get("cx"),
+            cy_px=calib.get("cy"),
         )
     boxes = labels_to_array(per_frame)
     if len(boxes):  # cluster labels -> database ids
@@ -161,6 +171,9 @@ def sparsify_sequence(
         config,
         fx_px=calib.get("fx"),
         image_width_px=calib.get("image_width"),
+        cx_px=calib.get("cx"),
+        cy_px=calib.get("cy"),
+        fy_px=calib.get("fy"),
     )
     with storage_errors():
         counts = (executor or SerialExecutor()).map(
