@@ -195,6 +195,7 @@ def test_launch_form_shows_errors_and_launches(page: Page, page_errors: list[str
     form = page.locator("#launch-form")
     expect(form).to_be_visible()
     expect(page.locator("#launch-kind option[value='storage.verify']")).to_have_count(1)
+    page.select_option("#launch-kind", "storage.verify")
     expect(page.locator("#launch-params")).to_have_value("{}")
     expect(page.locator("#launch-params-help")).to_contain_text("sequence_id")
 
