@@ -279,23 +279,7 @@ def read_frame(path: Path, *, image_hw: tuple[int, int] | None = None) -> Frame:
             arrays = {name: data[name] for name in data.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path}: unreadable frame file ({exc})") from exc
-    if "points" not in arrays:
-        raise ValueError(f"{path}: no 'points' array (found {sorted(arrays)})")
-    try:
-        frame = Frame(
-            points=arrays["points"],
-            colors=arrays.get("colors"),
-            instance=arrays.get("instance"),
-            semantic=arrays.get("semantic"),
-        )
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from exc
-    if frame.organized and image_hw is not None and frame.points.shape[:2] != image_hw:
-        raise ValueError(
-            f"{path}: organized 'points' has shape {frame.points.shape} but calibration.yaml "
-            f"says image_height x image_width = {image_hw[0]} x {image_hw[1]}"
-        )
-    return frame
+    return _validated_frame(path, arrays, image_hw)
 
 
 def check_frame_file(path: Path, *, image_hw: tuple[int, int] | None = None) -> None:
@@ -330,6 +314,13 @@ def check_frame_file(path: Path, *, image_hw: tuple[int, int] | None = None) -> 
                 arrays[info.filename[:-4]] = np.empty(shape, dtype=dtype)  # no memory touched
     except (OSError, EOFError, zipfile.BadZipFile, ValueError) as exc:
         raise ValueError(f"{path}: unreadable frame file ({exc})") from exc
+    _validated_frame(path, arrays, image_hw)
+
+
+def _validated_frame(
+    path: Path, arrays: dict[str, np.ndarray], image_hw: tuple[int, int] | None
+) -> Frame:
+    """The frame of ``arrays`` (read from ``path``), checked; ``ValueError`` naming the file."""
     if "points" not in arrays:
         raise ValueError(f"{path}: no 'points' array (found {sorted(arrays)})")
     try:
@@ -346,3 +337,4 @@ def check_frame_file(path: Path, *, image_hw: tuple[int, int] | None = None) -> 
             f"{path}: organized 'points' has shape {frame.points.shape} but calibration.yaml "
             f"says image_height x image_width = {image_hw[0]} x {image_hw[1]}"
         )
+    return frame
