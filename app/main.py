@@ -12,7 +12,19 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.api.errors import install_error_handlers
-from app.api.routes import audit, auth, clusters, datasets, health, jobs, review, sequences, users
+from app.api.routes import (
+    audit,
+    auth,
+    clusters,
+    datasets,
+    health,
+    jobs,
+    review,
+    review_view,
+    sequences,
+    users,
+)
+from app.api.routes.review_view import LazyReviewHub, ReviewHubPort
 from app.runtime import Runtime
 from app.settings import Settings, get_settings
 
@@ -20,6 +32,11 @@ STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 
 PUBLIC_PATHS = frozenset({"/api/health", "/api/auth/login", "/", "/login", "/favicon.ico"})
 """Routes that answer without a user (besides ``/static`` and the API docs)."""
+
+LOGIN_PAGES = frozenset(
+    {"/sequences/{sequence_id}/review", "/sequences/{sequence_id}/review/{path:path}"}
+)
+"""Pages that send anonymous visitors to ``/login?next=...`` (their websocket closes with 4401)."""
 
 
 def create_app(settings: Settings | None = None, *, start_worker: bool | None = None) -> FastAPI:
@@ -41,9 +58,12 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         app.state.runtime = runtime
         if run_worker:
             runtime.start_worker()
+        # The review hub (viser servers of the 3-D review view) is built on first use.
+        app.state.review_hub = LazyReviewHub(lambda: _review_hub(runtime))
         try:
             yield
         finally:
+            app.state.review_hub.close()
             runtime.close()
 
     app = FastAPI(
@@ -53,10 +73,18 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         lifespan=lifespan,
     )
     install_error_handlers(app)
-    for module in (health, auth, users, sequences, clusters, review, datasets, jobs, audit):
+    for module in (
+        health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit
+    ):  # fmt: skip
         app.include_router(module.router)
     _mount_dashboard(app)
     return app
+
+
+def _review_hub(runtime: Runtime) -> ReviewHubPort:
+    from labeler.hub import ReviewHub  # imports viser: only when a review view is first opened
+
+    return ReviewHub(engine=runtime.engine, settings=runtime.settings)
 
 
 def _mount_dashboard(app: FastAPI) -> None:

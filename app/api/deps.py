@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from sqlmodel import Session
+from starlette.requests import HTTPConnection
 
 from app.db.engine import session_scope
 from app.models import Role, User
@@ -65,3 +66,32 @@ ViewerUser = CurrentUser
 AnnotatorUser = Annotated[User, Depends(require_role(Role.annotator))]
 LeadUser = Annotated[User, Depends(require_role(Role.lead))]
 AdminUser = Annotated[User, Depends(require_role(Role.admin))]
+
+
+def connection_token(conn: HTTPConnection) -> str | None:
+    """The bearer token or session cookie of a request or a websocket handshake."""
+    header = conn.headers.get("authorization", "")
+    scheme, _, value = header.partition(" ")
+    if scheme.lower() == "bearer" and value.strip():
+        return value.strip()
+    return conn.cookies.get(SESSION_COOKIE)
+
+
+def connection_user(conn: HTTPConnection) -> User | None:
+    """The signed-in user of a request or websocket handshake, or None (no or a bad session).
+
+    Blocking (one database read in its own session): call it from a worker thread in async code.
+    """
+    token = connection_token(conn)
+    if not token:
+        return None
+    runtime: Runtime = conn.app.state.runtime
+    with session_scope(runtime.engine) as session:
+        try:
+            return auth_service.resolve_token(session, token=token, secret_key=runtime.secret_key)
+        except AuthenticationRequired:
+            return None
+
+
+OptionalUser = Annotated[User | None, Depends(connection_user)]
+"""The signed-in user or None, for pages that send anonymous visitors to the login page."""
