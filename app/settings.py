@@ -60,6 +60,20 @@ class Settings(BaseSettings):
         description="Folders the API may ingest from (the CLI may ingest from anywhere); "
         "default: <data_dir>/incoming.",
     )
+    viewer_lod_points: int = Field(
+        default=300_000,
+        ge=1_000,
+        description="Review view: map points first sent to a browser (voxel-downsampled to this).",
+    )
+    viewer_detail_points: int = Field(
+        default=2_000_000,
+        ge=1_000,
+        description="Review view: most points 'Full detail' sends (the region around the selection "
+        "when the map has more).",
+    )
+    viewer_poll_s: float = Field(
+        default=1.0, gt=0, description="Review view: how often it checks the database for changes."
+    )
     secret_key: str | None = Field(
         default=None, description="Overrides the key stored in <data_dir>/secret_key.", repr=False
     )

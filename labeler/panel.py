@@ -1,0 +1,316 @@
+"""The review GUI of one viser client, and its client-scoped scene nodes (a :class:`SessionView`).
+
+Button labels are part of the interface (the proxy's keyboard script and the browser tests click them
+by label): "Accept", "Delete", "Restore", "Promote", "Next unreviewed", "Previous unreviewed", "Undo",
+"Redo", "Fit box", "Merge", "Split", "Draw box", "Add tree from box", "Toggle ground", "Full detail",
+"Mark review complete"; the dropdown "Cluster"; the number inputs "Box x" ... "Box dz" (world
+coordinates, metres). Hotkeys (viser's command palette, no modifier): a d r p n b u y f g.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import viser
+
+from labeler.geometry import CameraView
+from labeler.session import (
+    NO_SELECTION,
+    NoticeKind,
+    PanelState,
+    ReviewSession,
+    option_id,
+)
+from labeler.state import DRAW_COLOR, SELECTED_COLOR, STATUS_COLORS
+from pipeline.geometry.boxes import Box3D
+
+log = logging.getLogger(__name__)
+
+SELECTION_NODE = "/selection/box"
+DRAW_NODE = "/draw"
+DETAIL_POINT_SIZE_M = 0.02
+HOTKEYS: tuple[tuple[str, str, str], ...] = (
+    ("A", "Accept cluster", "accept"),
+    ("D", "Delete cluster", "delete"),
+    ("R", "Restore cluster", "restore"),
+    ("P", "Promote candidate", "promote"),
+    ("N", "Next unreviewed cluster", "next_unreviewed"),
+    ("B", "Previous unreviewed cluster", "previous_unreviewed"),
+    ("U", "Undo my last edit", "undo"),
+    ("Y", "Redo", "redo"),
+    ("F", "Fit the box", "fit_box"),
+    ("G", "Show or hide the ground", "toggle_ground"),
+)
+BOX_INPUTS = (("Box x", "x"), ("Box y", "y"), ("Box z", "z"),
+              ("Box dx", "dx"), ("Box dy", "dy"), ("Box dz", "dz"))  # fmt: skip
+_COLORS: dict[str, Literal["green", "red", "blue"]] = {
+    "ok": "green",
+    "error": "red",
+    "info": "blue",
+}
+
+
+def legend_html() -> str:
+    items = "".join(
+        f'<span style="display:inline-block;width:0.8em;height:0.8em;margin:0 0.3em 0 0.8em;'
+        f'background:rgb{color}"></span>{status}'
+        for status, color in STATUS_COLORS.items()
+    )
+    return f'<div style="font-size:0.85em">{items}</div>'
+
+
+class ViserClientView:
+    """Shows a :class:`ReviewSession` in one viser client and forwards its GUI events to it."""
+
+    def __init__(self, client: viser.ClientHandle, *, title: str) -> None:
+        self.client = client
+        self.title = title
+        self.session: ReviewSession | None = None
+        self._gizmo: viser.TransformControlsHandle | None = None
+        self._box_inputs: dict[str, viser.GuiNumberHandle[float]] = {}
+        self._rendering = False
+
+    # -- building -----------------------------------------------------------------------------------
+
+    def bind(self, session: ReviewSession) -> None:
+        """Build the GUI for ``session`` and register scene events."""
+        self.session = session
+        gui = self.client.gui
+        actor = session.actor
+        gui.add_markdown(f"**{self.title}** · {actor.username} ({actor.role})")
+        self._progress = gui.add_markdown("")
+        gui.add_html(legend_html())
+        self._dropdown = gui.add_dropdown("Cluster", [NO_SELECTION])
+        self._dropdown.on_update(self._guard(self._on_dropdown))
+        with gui.add_folder("Review"):
+            for label, method in (
+                ("Accept", session.accept), ("Delete", session.delete),
+                ("Restore", session.restore), ("Promote", session.promote),
+                ("Next unreviewed", session.next_unreviewed),
+                ("Previous unreviewed", session.previous_unreviewed),
+                ("Undo", session.undo), ("Redo", session.redo),
+            ):  # fmt: skip
+                self._button(label, method)
+        with gui.add_folder("Edit"):
+            self._button("Fit box", session.fit_box)
+            self._button("Merge", session.merge)
+            self._button("Split", session.split)
+            parts = gui.add_number("Split parts", 2, min=2, max=8, step=1)
+
+            def parts_changed(event: Any) -> None:
+                if event.client is not None:
+                    session.set_split_parts(int(parts.value))
+
+            parts.on_update(self._guard(parts_changed))
+        with gui.add_folder("Draw"):
+            self._button("Draw box", session.start_draw)
+            for label, key in BOX_INPUTS:
+                handle = gui.add_number(label, 0.0, step=0.01)
+                handle.on_update(self._guard(self._box_input(key, handle)))
+                self._box_inputs[key] = handle
+            self._button("Add tree from box", session.add_tree_from_box)
+            gui.add_markdown("Shift-drag in the view to select free points:")
+            self._button("Add tree from selection", session.add_tree_from_selection)
+        with gui.add_folder("View"):
+            self._button("Toggle ground", session.toggle_ground)
+            self._button("Full detail", session.full_detail)
+        self._info = gui.add_markdown("")
+        self._button("Mark review complete", session.mark_review_complete)
+        for key, label, name in HOTKEYS:
+            command = gui.add_command(label, hotkey=key)  # type: ignore[arg-type]
+            command.on_trigger(self._guard(_call(getattr(session, name))))
+        self.client.scene.on_click()(self._guard(self._on_click))
+        self.client.scene.on_rect_select(modifier="shift")(self._guard(self._on_rect))
+        session.render()
+
+    def _button(self, label: str, action: Callable[[], Any]) -> None:
+        self.client.gui.add_button(label).on_click(self._guard(_call(action)))
+
+    def _guard(self, fn: Callable[[Any], Any]) -> Callable[[Any], None]:
+        def run(event: Any) -> None:
+            try:
+                fn(event)
+            except Exception as exc:  # an unexpected failure: tell the user, keep the session
+                log.exception("review view: handler failed")
+                self.notify("Error", f"{type(exc).__name__}: {exc}", kind="error")
+
+        return run
+
+    # -- GUI events ---------------------------------------------------------------------------------
+
+    def _on_dropdown(self, event: Any) -> None:
+        if event.client is None or self._rendering or self.session is None:
+            return
+        cid = option_id(str(self._dropdown.value))
+        if cid != self.session.selected:
+            self.session.select(cid, fly=cid is not None)
+
+    def _box_input(self, key: str, handle: viser.GuiNumberHandle[float]) -> Callable[[Any], None]:
+        def changed(event: Any) -> None:
+            if event.client is None or self._rendering or self.session is None:
+                return
+            self.session.set_draw_box(**{key: float(handle.value)})
+
+        return changed
+
+    def _on_click(self, event: viser.SceneClickEvent) -> None:
+        if self.session is not None:
+            self.session.click(event.ray_origin, event.ray_direction)
+
+    def _on_rect(self, event: viser.SceneRectSelectEvent) -> None:
+        camera = self.camera()
+        if self.session is not None and camera is not None:
+            self.session.select_rectangle(camera, event.screen_min, event.screen_max)
+
+    def _on_gizmo(self, event: viser.TransformControlsEvent) -> None:
+        if self.session is not None and self._gizmo is not None and event.phase == "end":
+            self.session.move_draw_box(np.asarray(self._gizmo.position, dtype=np.float64))
+
+    # -- SessionView ---------------------------------------------------------------------------------
+
+    def notify(self, title: str, body: str, *, kind: NoticeKind) -> None:
+        self.client.add_notification(
+            title, body, color=_COLORS[kind], auto_close_seconds=None if kind == "error" else 4.0
+        )
+
+    def render(self, panel: PanelState) -> None:
+        self._rendering = True
+        try:
+            self._progress.content = f"**Progress:** {panel.progress_text}" + (
+                " — review complete" if panel.review_complete else ""
+            )
+            self._dropdown.options = tuple(panel.options)
+            selected = panel.selected.describe() if panel.selected else NO_SELECTION
+            if selected in panel.options:
+                self._dropdown.value = selected  # type: ignore[misc]
+            self._info.content = _info_markdown(panel)
+            if panel.draw_box is not None:
+                box = panel.draw_box
+                for key, value in zip(
+                    ("x", "y", "z", "dx", "dy", "dz"),
+                    (box.x, box.y, box.z, box.dx, box.dy, box.dz),
+                    strict=True,
+                ):
+                    self._box_inputs[key].value = round(float(value), 4)  # type: ignore[misc]
+        finally:
+            self._rendering = False
+
+    def show_selection(self, box_view: Box3D | None) -> None:
+        if box_view is None:
+            self.client.scene.remove_by_name(SELECTION_NODE)
+            return
+        self.client.scene.add_box(
+            SELECTION_NODE,
+            color=SELECTED_COLOR,
+            dimensions=(box_view.dx, box_view.dy, box_view.dz),
+            wireframe=True,
+            position=(box_view.x, box_view.y, box_view.z),
+            wxyz=_yaw_wxyz(box_view.yaw),
+        )
+
+    def show_draw_box(self, box_view: Box3D | None) -> None:
+        scene = self.client.scene
+        if box_view is None:
+            scene.remove_by_name(DRAW_NODE)
+            self._gizmo = None
+            return
+        if self._gizmo is None:
+            self._gizmo = scene.add_transform_controls(
+                DRAW_NODE, scale=1.5, disable_rotations=True, depth_test=False
+            )
+            self._gizmo.on_update(self._guard(self._on_gizmo))
+        self._gizmo.position = (box_view.x, box_view.y, box_view.z)
+        scene.add_box(
+            f"{DRAW_NODE}/box",
+            color=DRAW_COLOR,
+            dimensions=(box_view.dx, box_view.dy, box_view.dz),
+            opacity=0.35,
+        )
+
+    def show_cloud(
+        self, name: str, points: npt.NDArray[np.float32] | None, colors: Any = None
+    ) -> None:
+        if points is None:
+            self.client.scene.remove_by_name(name)
+            return
+        self.client.scene.add_point_cloud(
+            name,
+            points=np.ascontiguousarray(points, dtype=np.float32),
+            colors=colors if colors is not None else (200, 200, 200),
+            point_size=DETAIL_POINT_SIZE_M,
+            precision="float32",
+            point_shading="flat",
+        )
+
+    def fly_to(self, target_view: npt.NDArray[np.float64], distance_m: float) -> None:
+        camera = self.client.camera
+        target = np.asarray(target_view, dtype=np.float64)
+        try:
+            direction = np.asarray(camera.position) - np.asarray(camera.look_at)
+        except AssertionError:  # no camera message yet
+            direction = np.array([-1.0, -1.0, 0.8])
+        norm = np.linalg.norm(direction)
+        direction = direction / norm if norm > 1e-9 else np.array([-0.62, -0.62, 0.48])
+        with self.client.atomic():
+            camera.look_at = target
+            camera.position = target + direction * distance_m
+
+    def camera(self) -> CameraView | None:
+        camera = self.client.camera
+        try:
+            return CameraView(
+                wxyz=tuple(float(v) for v in camera.wxyz),  # type: ignore[arg-type]
+                position=tuple(float(v) for v in camera.position),  # type: ignore[arg-type]
+                fov_y=float(camera.fov),
+                aspect=float(camera.aspect),
+                look_at=tuple(float(v) for v in camera.look_at),  # type: ignore[arg-type]
+            )
+        except AssertionError:  # the client has not reported its camera yet
+            return None
+
+
+def _call(action: Callable[[], Any]) -> Callable[[Any], None]:
+    def run(_event: Any) -> None:
+        action()
+
+    return run
+
+
+def _yaw_wxyz(yaw: float) -> tuple[float, float, float, float]:
+    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
+
+
+def _info_markdown(panel: PanelState) -> str:
+    lines: list[str] = []
+    if panel.mode == "merge":
+        lines.append(f"**Merging into cluster {panel.merge_keep}: pick the other cluster.**\n")
+    info = panel.selected
+    if info is None:
+        lines.append("No cluster selected.")
+    else:
+        b = info.box
+        dbh = "—" if info.diameter_m is None else f"{info.diameter_m * 100:.1f} cm"
+        height = "—" if info.height_m is None else f"{info.height_m:.2f} m"
+        lines += [
+            f"**Cluster {info.id}** ({info.source})",
+            "",
+            "| | |",
+            "|---|---|",
+            f"| status | {info.status} |",
+            f"| version | {info.version} |",
+            f"| points | {info.point_count} |",
+            f"| size (dx dy dz) | {b.dx:.2f} {b.dy:.2f} {b.dz:.2f} m |",
+            f"| trunk diameter | {dbh} |",
+            f"| height | {height} |",
+        ]
+        if info.note:
+            lines.append(f"| note | {info.note} |")
+        lines += ["", "**History**", ""]
+        lines += [f"- {line}" for line in panel.history] or ["- (no edits yet)"]
+    if panel.rect_points:
+        lines.append(f"\n{panel.rect_points} points selected.")
+    return "\n".join(lines)
