@@ -122,6 +122,10 @@ class ReviewHub:
 
     # -- extras for the app and tests ---------------------------------------------------------------
 
+    @property
+    def tickets(self) -> TicketBook:
+        return self._tickets
+
     def running(self, sequence_id: int) -> SequenceServer | None:
         with self._lock:
             return self._servers.get(sequence_id)

@@ -117,6 +117,7 @@ class ReviewSession:
         self.selected: int | None = None
         self.mode = Mode.browse
         self._x = _Extras()
+        self._closed = False
 
     # -- reading ------------------------------------------------------------------------------------
 
@@ -170,6 +171,8 @@ class ReviewSession:
     def scene_changed(self, state: RunState, *, map_changed: bool) -> None:
         """A committed change (from anyone) reached the scene: re-show what this client sees."""
         with self._lock:
+            if self._closed:
+                return
             if map_changed:
                 self._reset_extras()
             elif self._x.detail is not None:
@@ -538,6 +541,9 @@ class ReviewSession:
             return True
 
     def close(self) -> None:
+        """The client left: stop taking scene changes."""
+        with self._lock:
+            self._closed = True
         self.scene.remove_listener(self)
 
     # -- internals ----------------------------------------------------------------------------------

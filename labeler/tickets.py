@@ -42,14 +42,15 @@ class TicketBook:
         if ttl_s <= 0:
             raise ValueError(f"ticket lifetime must be positive, got {ttl_s}")
         self._ttl_s = ttl_s
-        self._clock = clock
+        self.clock = clock
+        """Monotonic seconds (replaceable in tests)."""
         self._lock = threading.Lock()
         self._open: dict[str, Ticket] = {}
 
     def issue(self, *, sequence_id: int, user_id: int) -> str:
         """A new random ticket for one connection of ``user_id`` to ``sequence_id``."""
         token = secrets.token_urlsafe(32)
-        now = self._clock()
+        now = self.clock()
         with self._lock:
             self._prune(now)
             self._open[token] = Ticket(sequence_id, user_id, now + self._ttl_s)
@@ -59,7 +60,7 @@ class TicketBook:
         """Use up ``token`` for a connection to ``sequence_id``; :class:`TicketRejected` otherwise."""
         if not token:
             raise TicketRejected(f"no {TICKET_HEADER} header")
-        now = self._clock()
+        now = self.clock()
         with self._lock:
             ticket = self._open.pop(token, None)
             self._prune(now)

@@ -78,4 +78,3 @@ def trajectory_positions(
     if not frames:
         return np.zeros((0, 3))
     return np.array([[p[3], p[7], p[11]] for p in frames], dtype=np.float64)
-
