@@ -16,6 +16,7 @@ import numpy.typing as npt
 from pipeline.geometry.boxes import Box3D
 
 F64 = npt.NDArray[np.float64]
+PICK_SLACK_M = 0.25
 
 # Edges of Box3D.corners(): bottom ring, top ring, verticals.
 BOX_EDGES = np.array(
@@ -120,7 +121,8 @@ def pick_box(
     """Row of the first box (``[x y z dx dy dz yaw]``, view frame) the ray hits; None if none.
 
     A ray that misses every box picks the box whose centre is nearest the ray (in front of it) when
-    that is within one box diagonal, so clicks on a cluster's points near its box still select it.
+    that is within half its diagonal plus :data:`PICK_SLACK_M`, so clicks near a box's thin edges or
+    a small cluster still select it.
     """
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     if len(boxes) == 0:
@@ -154,9 +156,9 @@ def pick_box(
     along = np.einsum("ij,j->i", boxes[:, 0:3] - o[None, :], d)
     closest = o[None, :] + np.maximum(along, 0.0)[:, None] * d[None, :]
     distance = np.linalg.norm(boxes[:, 0:3] - closest, axis=1)
-    reach = np.linalg.norm(boxes[:, 3:6], axis=1)
+    reach = 0.5 * np.linalg.norm(boxes[:, 3:6], axis=1) + PICK_SLACK_M
     distance = np.where((along > 0) & (distance <= reach), distance, np.inf)
-    best = int(np.argmin(distance))
+    best = int(np.lexsort((along, np.round(distance, 6)))[0])  # ties: the nearer along the ray
     return best if np.isfinite(distance[best]) else None
 
 

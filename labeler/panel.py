@@ -72,7 +72,6 @@ class ViserClientView:
         self.session: ReviewSession | None = None
         self._gizmo: viser.TransformControlsHandle | None = None
         self._box_inputs: dict[str, viser.GuiNumberHandle[float]] = {}
-        self._rendering = False
 
     # -- building -----------------------------------------------------------------------------------
 
@@ -109,7 +108,7 @@ class ViserClientView:
         with gui.add_folder("Draw"):
             self._button("Draw box", session.start_draw)
             for label, key in BOX_INPUTS:
-                handle = gui.add_number(label, 0.0, step=0.01)
+                handle = gui.add_number(label, 0.0, step=0.001)
                 handle.on_update(self._guard(self._box_input(key, handle)))
                 self._box_inputs[key] = handle
             self._button("Add tree from box", session.add_tree_from_box)
@@ -143,7 +142,7 @@ class ViserClientView:
     # -- GUI events ---------------------------------------------------------------------------------
 
     def _on_dropdown(self, event: Any) -> None:
-        if event.client is None or self._rendering or self.session is None:
+        if event.client is None or self.session is None:
             return
         cid = option_id(str(self._dropdown.value))
         if cid != self.session.selected:
@@ -151,7 +150,7 @@ class ViserClientView:
 
     def _box_input(self, key: str, handle: viser.GuiNumberHandle[float]) -> Callable[[Any], None]:
         def changed(event: Any) -> None:
-            if event.client is None or self._rendering or self.session is None:
+            if event.client is None or self.session is None:
                 return
             self.session.set_draw_box(**{key: float(handle.value)})
 
@@ -174,30 +173,33 @@ class ViserClientView:
 
     def notify(self, title: str, body: str, *, kind: NoticeKind) -> None:
         self.client.add_notification(
-            title, body, color=_COLORS[kind], auto_close_seconds=None if kind == "error" else 4.0
+            title, body, color=_COLORS[kind], auto_close_seconds=10.0 if kind == "error" else 4.0
         )
 
     def render(self, panel: PanelState) -> None:
-        self._rendering = True
-        try:
-            self._progress.content = f"**Progress:** {panel.progress_text}" + (
-                " — review complete" if panel.review_complete else ""
-            )
-            self._dropdown.options = tuple(panel.options)
-            selected = panel.selected.describe() if panel.selected else NO_SELECTION
-            if selected in panel.options:
-                self._dropdown.value = selected  # type: ignore[misc]
-            self._info.content = _info_markdown(panel)
-            if panel.draw_box is not None:
-                box = panel.draw_box
-                for key, value in zip(
-                    ("x", "y", "z", "dx", "dy", "dz"),
-                    (box.x, box.y, box.z, box.dx, box.dy, box.dz),
-                    strict=True,
-                ):
-                    self._box_inputs[key].value = round(float(value), 4)  # type: ignore[misc]
-        finally:
-            self._rendering = False
+        """Update the GUI; only what changed is sent (the cluster list can be long)."""
+        progress = f"**Progress:** {panel.progress_text}" + (
+            " — review complete" if panel.review_complete else ""
+        )
+        if self._progress.content != progress:
+            self._progress.content = progress
+        options = tuple(panel.options)
+        if tuple(self._dropdown.options) != options:
+            self._dropdown.options = options
+        selected = panel.selected.describe() if panel.selected else NO_SELECTION
+        if selected in options and self._dropdown.value != selected:
+            self._dropdown.value = selected  # type: ignore[misc]
+        info = _info_markdown(panel)
+        if self._info.content != info:
+            self._info.content = info
+        if panel.draw_box is not None:
+            box = panel.draw_box
+            for key, value in zip(
+                ("x", "y", "z", "dx", "dy", "dz"),
+                (box.x, box.y, box.z, box.dx, box.dy, box.dz),
+                strict=True,
+            ):
+                self._box_inputs[key].value = round(float(value), 4)  # type: ignore[misc]
 
     def show_selection(self, box_view: Box3D | None) -> None:
         if box_view is None:
