@@ -17,6 +17,7 @@ const state = {
   canLead: false,
   kinds: new Map(), // name -> kind
   sequences: new Map(), // id -> sequence
+  progress: new Map(), // sequence id -> review progress (GET /api/sequences/{id}/review/progress)
   rows: new Map(), // job id -> row refs
   jobSignature: null,
   sequencesLoadedAt: 0,
@@ -148,21 +149,63 @@ function renderSequences(list) {
     const review = s.review_complete
       ? el("span", { className: "badge badge-succeeded", text: "Reviewed" })
       : el("span", { className: "badge badge-neutral", text: "Pending" });
+    const counts = el("span", { className: "sub review-counts" });
+    const link = el("a", {
+      className: "button button-small review-link",
+      text: "Review",
+      attrs: { href: `/sequences/${s.id}/review`, "aria-label": `Review ${s.name} in 3-D` },
+      dataset: { action: "review" },
+    });
+    const reviewCell = el("td", { className: "cell-review" }, [
+      el("div", { className: "review-line" }, [review, link]),
+      counts,
+    ]);
     const created = el("time");
     updateTime(created, s.created_at);
-    return el("tr", { dataset: { sequenceId: s.id, status: s.status } }, [
+    const tr = el("tr", { dataset: { sequenceId: s.id, status: s.status } }, [
       nameCell,
       el("td", { className: "num", text: Number(s.frame_count).toLocaleString() }),
       el("td", {}, [el("span", { className: `badge badge-seq-${s.status}`, text: s.status })]),
-      el("td", {}, [review]),
+      reviewCell,
       el("td", {}, [created]),
     ]);
+    renderProgress(tr, state.progress.get(s.id));
+    return tr;
   });
   tbody.replaceChildren(...rows);
   $("sequences-table").hidden = list.length === 0;
   $("sequences-empty").hidden = list.length !== 0;
   setText($("stat-sequences"), list.length);
   renderSequenceOptions(list);
+}
+
+/** Reviewed / remaining counts and the Review link (shown once the sequence has clusters). */
+function renderProgress(tr, progress) {
+  const counts = tr.querySelector(".review-counts");
+  const link = tr.querySelector(".review-link");
+  const clustered = Boolean(progress && progress.cluster_set_id !== null);
+  link.hidden = !clustered;
+  counts.hidden = !clustered;
+  if (!clustered) return;
+  tr.dataset.reviewed = String(progress.reviewed);
+  tr.dataset.remaining = String(progress.remaining);
+  setText(counts, `${progress.reviewed.toLocaleString()} reviewed · ${progress.remaining.toLocaleString()} remaining`);
+}
+
+async function loadProgress(list) {
+  const ready = list.filter((s) => s.status === "ready").slice(0, 100);
+  await Promise.all(
+    ready.map(async (s) => {
+      try {
+        const progress = await api(`/api/sequences/${s.id}/review/progress`, { redirectOn401: false });
+        state.progress.set(s.id, progress);
+      } catch {
+        return; // a sequence without progress keeps its row as it is
+      }
+      const tr = $("sequences-table").querySelector(`tr[data-sequence-id="${s.id}"]`);
+      if (tr) renderProgress(tr, state.progress.get(s.id));
+    }),
+  );
 }
 
 function renderSequenceOptions(list) {
@@ -182,6 +225,7 @@ async function loadSequences() {
     state.sequences = new Map(list.map((s) => [s.id, s]));
     renderSequences(list);
     showMessage($("sequences-error"), "");
+    loadProgress(list);
   } catch (err) {
     if (err.status === 401) return;
     showMessage($("sequences-error"), `Could not load sequences: ${err.detail || err.message}`);

@@ -1,8 +1,9 @@
 // Keyboard shortcuts for the 3-D review view (injected into viser's page by the app's proxy).
 //
-// viser's own keys only move the camera (W A S D Q E and the arrows); these map review keys to
-// clicking the viser GUI button with that label, so every shortcut does exactly what the button does
-// (including its permission checks). Keys are ignored while typing in an input. "?" shows the list.
+// Each key clicks the viser GUI button with that label, so a shortcut does exactly what the button
+// does (permission checks included). The listener runs first (window, capture phase) and stops the
+// keys it handles, so viser neither moves the camera on A / D nor fires its own command hotkeys for
+// the same key a second time. Keys are ignored while typing in an input. "?" shows the list.
 
 (() => {
   "use strict";
@@ -15,8 +16,8 @@
     ["P", "Promote", (e) => plain(e, "p")],
     ["N  or  Space", "Next unreviewed", (e) => plain(e, "n") || plain(e, " ")],
     ["B", "Previous unreviewed", (e) => plain(e, "b")],
-    ["Ctrl+Z", "Undo", (e) => ctrl(e, "z", false)],
-    ["Ctrl+Shift+Z  or  Ctrl+Y", "Redo", (e) => ctrl(e, "z", true) || ctrl(e, "y", false)],
+    ["Ctrl+Z  or  U", "Undo", (e) => ctrl(e, "z", false) || plain(e, "u")],
+    ["Ctrl+Shift+Z  or  Ctrl+Y  or  Y", "Redo", (e) => ctrl(e, "z", true) || ctrl(e, "y", false) || plain(e, "y")],
     ["F", "Fit box", (e) => plain(e, "f")],
     ["G", "Toggle ground", (e) => plain(e, "g")],
     ["X", "Draw box", (e) => plain(e, "x")],
