@@ -17,8 +17,10 @@ Setup (not timed):
    accept every proposed cluster (``review.accept_all_proposed``).
 
 Timed: a fresh subprocess (what a CLI run costs: imports included in its wall time but not in
-``seconds``) opens the data directory and runs ``generate_labels``, ``sparsify_sequence`` and
-``export_dataset`` on one ``pipeline.executor.ProcessPoolExecutor(--workers)``. The parent samples
+``seconds``) opens the data directory and runs ``generate_labels_and_sparsify`` (labels and sparse
+frames from one read of each frame) and ``export_dataset`` on one
+``pipeline.executor.ProcessPoolExecutor(--workers)``; with ``--separate``, ``generate_labels`` then
+``sparsify_sequence`` (two passes) instead of the first. The parent samples
 the memory of that subprocess's tree (it, the forkserver and the pool workers) with psutil every
 0.1 s (peaks between samples are missed; ``ru_maxrss`` of each process is exact but per
 process). ``seconds`` is the wall time of the three stages, pool start-up and shut-down included.
@@ -31,7 +33,7 @@ on failure. The machine is shared: ``loadavg_1m_*`` show how busy it was.
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.export [--frames 2000] [--distinct 100] [--workers 2]
-        [--width 1280 --height 720] [--stride 9]
+        [--width 1280 --height 720] [--stride 9] [--separate]
 
 The last line of stdout is one JSON object with ``frames``, ``seconds``, ``peak_rss_mb`` and a
 per-stage breakdown.
@@ -207,8 +209,8 @@ def setup(distinct_dir: Path, seq: Path, data_dir: Path, workers: int) -> dict[s
 
 
 STAGE_KEYS = (
-    "labels_s", "labels_cpu_s", "sparsify_s", "sparsify_cpu_s", "export_s", "export_cpu_s",
-    "pool_shutdown_s",
+    "labels_sparsify_s", "labels_sparsify_cpu_s", "labels_s", "labels_cpu_s", "sparsify_s",
+    "sparsify_cpu_s", "export_s", "export_cpu_s", "pool_shutdown_s",
 )  # fmt: skip
 
 
@@ -225,8 +227,13 @@ def tree_cpu_s() -> float:
     return round(total, 2)
 
 
-def stages_main(data_dir: Path, workers: int) -> int:
-    """The timed part, in its own process: labels, sparsify, export; prints JSON."""
+def stages_main(data_dir: Path, workers: int, separate: bool) -> int:
+    """The timed part, in its own process: labels and sparsify, export; prints JSON.
+
+    By default labels and sparse frames come from one pass over the frames
+    (``generate_labels_and_sparsify``); ``separate`` runs ``generate_labels`` then
+    ``sparsify_sequence`` instead (two passes, each frame read twice).
+    """
     wall_start = time.perf_counter()
     from sqlmodel import Session
 
@@ -245,22 +252,32 @@ def stages_main(data_dir: Path, workers: int) -> int:
             sid = sequence.id or 0
             start = time.perf_counter()
             with ProcessPoolExecutor(workers) as pool:
-                t, cpu = time.perf_counter(), tree_cpu_s()
-                label_set = labeling.generate_labels(
-                    session, data_dir=data_dir, sequence_id=sid,
-                    params=labeling.LabelParams(), actor_id=None, executor=pool,
-                )  # fmt: skip
-                out["labels_s"] = elapsed_since(t)
-                out["labels_cpu_s"] = round(tree_cpu_s() - cpu, 2)
+                if separate:
+                    t, cpu = time.perf_counter(), tree_cpu_s()
+                    label_set = labeling.generate_labels(
+                        session, data_dir=data_dir, sequence_id=sid,
+                        params=labeling.LabelParams(), actor_id=None, executor=pool,
+                    )  # fmt: skip
+                    out["labels_s"] = elapsed_since(t)
+                    out["labels_cpu_s"] = round(tree_cpu_s() - cpu, 2)
+                    t, cpu = time.perf_counter(), tree_cpu_s()
+                    out["sparse_points"] = labeling.sparsify_sequence(
+                        session, data_dir=data_dir, sequence_id=sid,
+                        params=labeling.SparsifyParams(), actor_id=None, executor=pool,
+                    )  # fmt: skip
+                    out["sparsify_s"] = elapsed_since(t)
+                    out["sparsify_cpu_s"] = round(tree_cpu_s() - cpu, 2)
+                else:
+                    t, cpu = time.perf_counter(), tree_cpu_s()
+                    label_set, out["sparse_points"] = labeling.generate_labels_and_sparsify(
+                        session, data_dir=data_dir, sequence_id=sid,
+                        params=labeling.LabelParams(), sparsify=labeling.SparsifyParams(),
+                        actor_id=None, executor=pool,
+                    )  # fmt: skip
+                    out["labels_sparsify_s"] = elapsed_since(t)
+                    out["labels_sparsify_cpu_s"] = round(tree_cpu_s() - cpu, 2)
                 out["boxes"] = label_set.box_count
                 out["labeled_frames"] = label_set.labeled_frame_count
-                t, cpu = time.perf_counter(), tree_cpu_s()
-                out["sparse_points"] = labeling.sparsify_sequence(
-                    session, data_dir=data_dir, sequence_id=sid,
-                    params=labeling.SparsifyParams(), actor_id=None, executor=pool,
-                )  # fmt: skip
-                out["sparsify_s"] = elapsed_since(t)
-                out["sparsify_cpu_s"] = round(tree_cpu_s() - cpu, 2)
                 t, cpu = time.perf_counter(), tree_cpu_s()
                 dataset = exports.export_dataset(
                     session, data_dir=data_dir, actor_id=None, executor=pool,
@@ -281,9 +298,9 @@ def stages_main(data_dir: Path, workers: int) -> int:
     return 0
 
 
-def run_stages(data_dir: Path, workers: int, logs: Path) -> dict[str, Any]:
+def run_stages(data_dir: Path, workers: int, logs: Path, separate: bool) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "benchmarks.export", "--stages", str(data_dir)]
-    cmd += ["--workers", str(workers)]
+    cmd += ["--workers", str(workers)] + (["--separate"] if separate else [])
     log(f"timed: {' '.join(cmd)}")
     with (logs / "stages.stderr").open("wb") as err:
         start = time.perf_counter()
@@ -347,7 +364,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         simulate_s = elapsed_since(start)
         build_repeated_folder(distinct_dir, seq, frames)
         prepared = setup(distinct_dir, seq, data_dir, args.workers)
-        timed = run_stages(data_dir, args.workers, logs)
+        timed = run_stages(data_dir, args.workers, logs, args.separate)
         export_dir = data_dir / "exports" / DATASET
         export_bytes = tree_bytes(export_dir)
         velodyne = len(list((export_dir / "training" / "velodyne").glob("*.bin")))
@@ -369,7 +386,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "workers": args.workers,
         "simulate_distinct_s": simulate_s,
         **prepared,
-        **{k: timed.pop(k) for k in STAGE_KEYS},
+        "stages": "separate" if args.separate else "combined",
+        **{k: timed.pop(k) for k in STAGE_KEYS if k in timed},
         **timed,
         # CPU seconds of the timed process tree over the workers: the wall time as many idle
         # cores could not beat (I/O waits come on top). On a shared machine the wall time is
@@ -401,10 +419,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--min-free-gib", type=float, default=15.0, help="disk to leave free (15 GiB)"
     )
+    parser.add_argument(
+        "--separate",
+        action="store_true",
+        help="labels, then sparsify, as two passes over the frames (the default: one pass)",
+    )
     parser.add_argument("--stages", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.stages is not None:
-        return stages_main(args.stages, args.workers)
+        return stages_main(args.stages, args.workers, args.separate)
     if min(args.frames, args.distinct, args.workers, args.stride) < 1:
         parser.error("--frames, --distinct, --stride and --workers must be >= 1")
     exit_cleanly_on_sigterm()

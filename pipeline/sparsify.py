@@ -344,14 +344,16 @@ def _select_general(
 
 @dataclass(frozen=True, eq=False)
 class _Table:
-    """The cells of one padded size ``L``: ``pixels[:, i]`` are the pixels of cell ``i`` of the
-    table, ascending, padded with a sentinel pixel without a point (a view of
-    :attr:`_RayGrid.pixels`); ``countdown`` is ``L - slot`` for the ``L`` slots.
+    """The cells of one padded size ``L``: ``pixels[:, i]`` are the pixels of cell ``cells[i]``,
+    ascending, padded with a sentinel pixel without a point (a view of :attr:`_RayGrid.pixels`);
+    ``countdown`` is ``L - slot`` for the ``L`` slots, and ``pick_base[i]`` is ``L * n + i``, so
+    that slot ``L - c`` of cell ``i`` is ``pixels.ravel()[pick_base[i] - c * n]`` (``n`` cells).
     """
 
     pixels: npt.NDArray[np.intp]
     countdown: npt.NDArray[np.unsignedinteger]
-    columns: npt.NDArray[np.intp]  # where column i starts in _RayGrid.pixels
+    cells: npt.NDArray[np.intp]
+    pick_base: npt.NDArray[np.intp]
 
 
 @dataclass(frozen=True, eq=False)
@@ -359,7 +361,7 @@ class _RayGrid:
     """Cells of the pixels of an organized cloud whose points lie on their pinhole rays.
 
     ``tables`` hold the pixels of the cells, padded to a few sizes (sentinel: ``n_pixels``), in
-    ``pixels``; ``table_cells`` are their cells, one table after the other. ``band``
+    ``pixels``. ``band``
     holds the pixels whose ray is too close to a cell edge to bin without looking at the point;
     pixels on neither are outside the scan. ``sample`` pixels are checked against their rays.
     """
@@ -370,7 +372,6 @@ class _RayGrid:
     azimuth_bins: tuple[float, float, int]
     pixels: npt.NDArray[np.intp]
     tables: tuple[_Table, ...]
-    table_cells: npt.NDArray[np.intp]
     band: npt.NDArray[np.intp]
     sample: npt.NDArray[np.intp]
     sample_elevation: npt.NDArray[np.float64]
@@ -458,9 +459,10 @@ def _ray_grid(
         filled = slot < counts[pick][None, :]
         table[filled] = pixels[(starts[pick][None, :] + slot)[filled]]
         countdown = np.arange(high, 0, -1, dtype=np.min_scalar_type(high))[:, None]
-        tables.append(_Table(table, countdown, start + np.arange(n, dtype=np.intp)))
+        cells_of = cell_ids[pick].astype(np.intp)
+        pick_base = high * n + np.arange(n, dtype=np.intp)
+        tables.append(_Table(table, countdown, cells_of, pick_base))
         start += high * n
-    table_cells = np.concatenate([cell_ids[pick] for pick, _ in picks] or [cell_ids[:0]])
 
     rows = np.unique(np.linspace(0, height - 1, _SAMPLE_GRID).round().astype(np.intp))
     cols = np.unique(np.linspace(0, width - 1, _SAMPLE_GRID).round().astype(np.intp))
@@ -472,15 +474,14 @@ def _ray_grid(
         azimuth_bins=az_bins,
         pixels=padded,
         tables=tuple(tables),
-        table_cells=table_cells.astype(np.intp),
         band=band,
         sample=sample,
         sample_elevation=elevation[sample],
         sample_azimuth=azimuth[sample],
     )
-    arrays = [padded, grid.table_cells, band, sample, grid.sample_elevation, grid.sample_azimuth]
+    arrays = [padded, band, sample, grid.sample_elevation, grid.sample_azimuth]
     for entry in tables:
-        arrays += [entry.countdown, entry.columns]
+        arrays += [entry.countdown, entry.cells, entry.pick_base]
     for array in arrays:
         array.setflags(write=False)  # shared by every call (cached)
     return grid
@@ -516,10 +517,10 @@ def _select_on_rays(
         _FLOAT32_MAX_BITS if limit is None else int(np.array(limit, np.float32).view(np.uint32))
     )
 
-    # Per cell of the tables: the minimum key and the first slot holding it (the lowest pixel).
-    lows, picks = [], []
+    # Per cell: (key << 32) | pixel of its winner, so that the band can be merged by a minimum.
+    best = np.full(grid.n_cells, np.iinfo(np.uint64).max, dtype=np.uint64)
     for table in grid.tables:
-        keys = key[table.pixels]
+        keys = np.take(key, table.pixels)  # (L, n): slot by cell
         low = keys.min(axis=0)
         origin = low == 0
         if origin.any():  # a point at the origin has no direction: it must not win
@@ -527,31 +528,33 @@ def _select_on_rays(
             held[held == 0] = _NO_KEY
             keys[:, origin] = held
             low[origin] = held.min(axis=0)
-        # The first slot holding it has the largest countdown among them.
-        slot = len(table.countdown) - ((keys == low) * table.countdown).max(axis=0)
-        lows.append(low)
-        picks.append(slot.astype(np.intp) * len(table.columns) + table.columns)
-    # Per cell: (key << 32) | pixel of its winner, so that the band can be merged by a minimum.
-    best = np.full(grid.n_cells, np.iinfo(np.uint64).max, dtype=np.uint64)
-    if lows:
-        low = np.concatenate(lows).astype(np.uint64) << np.uint64(32)
-        best[grid.table_cells] = low | np.take(grid.pixels, np.concatenate(picks)).view(np.uint64)
+        # The first slot holding the minimum (the lowest pixel) has the largest countdown.
+        hit = np.equal(keys, low).view(np.uint8)
+        np.multiply(hit, table.countdown, out=hit)
+        first = hit.max(axis=0).astype(np.intp)
+        first *= len(table.cells)
+        winner = np.take(table.pixels.ravel(), table.pick_base - first)
+        packed = low.astype(np.uint64)
+        packed <<= np.uint64(32)
+        packed |= winner.view(np.uint64)
+        best[table.cells] = packed
 
     band = grid.band
     band_key = key[band]
     has_point = (band_key > 0) & (band_key <= limit_key)
-    band, band_key = band[has_point], band_key[has_point]
-    elevation, azimuth = _angles(np.take(flat, band, axis=0).astype(np.float64))
-    in_el, line = _bin(elevation, *grid.elevation_bins)
-    in_az, column = _bin(azimuth, *grid.azimuth_bins)
-    keep = in_el & in_az
-    np.minimum.at(
-        best,
-        line[keep] * grid.azimuth_bins[2] + column[keep],
-        (band_key[keep].astype(np.uint64) << np.uint64(32)) | band[keep].astype(np.uint64),
-    )
+    if has_point.any():
+        band, band_key = band[has_point], band_key[has_point]
+        elevation, azimuth = _angles(np.take(flat, band, axis=0).astype(np.float64))
+        in_el, line = _bin(elevation, *grid.elevation_bins)
+        in_az, column = _bin(azimuth, *grid.azimuth_bins)
+        keep = in_el & in_az
+        np.minimum.at(
+            best,
+            line[keep] * grid.azimuth_bins[2] + column[keep],
+            (band_key[keep].astype(np.uint64) << np.uint64(32)) | band[keep].astype(np.uint64),
+        )
 
-    cells = np.flatnonzero((best >> np.uint64(32)) <= limit_key)
+    cells = np.flatnonzero(best <= np.uint64((limit_key << 32) | 0xFFFFFFFF))
     return (best[cells] & _LOW_32).astype(np.int64)
 
 

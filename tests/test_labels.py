@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from sqlmodel import Session, select
 
+from app.runtime import Runtime
 from pipeline.executor import ProcessPoolExecutor, SerialExecutor
 from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.geometry.transforms import apply, invert
@@ -24,6 +26,7 @@ from pipeline.labels import (
     labels_to_array,
     prepare_clusters,
 )
+from pipeline.sparsify import SparsifyConfig
 
 
 def trunk(x: float, y: float, z0: float = 0.0, height: float = 4.0) -> np.ndarray:
@@ -462,3 +465,118 @@ def test_label_sequence_with_intrinsics(tmp_path: Path) -> None:
     assert label_sequence(hulls, poses, loader, **INTRINSICS) == want
     with ProcessPoolExecutor(2) as pool:
         assert label_sequence(hulls, poses, loader, executor=pool, **INTRINSICS) == want
+
+
+# --- labels and sparse scans in one pass per frame (pipeline.export.prepare) -------------------
+
+
+def _two_pass(store: ArrayStore, hulls: dict[int, np.ndarray], poses: np.ndarray) -> tuple:
+    from pipeline.sparsify import StoredFrameSparsifier
+
+    labels = label_sequence(hulls, poses, StoredFrames(str(store.root)).points, **INTRINSICS)
+    task = StoredFrameSparsifier(str(store.root), SparsifyConfig(), image_width_px=80, **INTRINSICS)
+    counts = [task(k) for k in range(len(poses))]
+    return labels, counts
+
+
+def test_label_and_sparsify_equals_the_two_passes(tmp_path: Path) -> None:
+    from pipeline.export.prepare import PinholeCamera, label_and_sparsify
+    from pipeline.io.layout import frame_key
+
+    frame = back_projected(3)
+    hulls = mixed_hulls(frame, 3)
+    # Frame 4 looks away from every cluster and is 100 m off: no cluster in range, still sparsified.
+    poses = np.array(
+        [yaw_pose(8.0 * k - 12.0, (0.2 * k, 0.0, 0.0)) for k in range(4)]
+        + [yaw_pose(180.0, (100.0, 0.0, 0.0))]
+    )
+    rng = np.random.default_rng(0)
+    stores = [ArrayStore(tmp_path / name) for name in ("two", "one", "pool")]
+    for k in range(len(poses)):
+        points = back_projected(20 + k)
+        colors = rng.integers(0, 256, points.shape, dtype=np.uint8) if k % 2 else None
+        for store in stores:
+            store.write_frame(k, points, colors)
+    want_labels, want_counts = _two_pass(stores[0], hulls, poses)
+    assert sum(len(f) for f in want_labels) > 0 and want_labels[4] == ()
+    camera = PinholeCamera(image_width_px=80, **INTRINSICS)
+    serial = label_and_sparsify(str(stores[1].root), hulls, poses, camera=camera)
+    with ProcessPoolExecutor(2) as pool:
+        pooled = label_and_sparsify(str(stores[2].root), hulls, poses, camera=camera, executor=pool)
+    for got in (serial, pooled):
+        assert tuple(f.labels for f in got) == want_labels
+        assert [f.sparse_points for f in got] == want_counts
+    for k in range(len(poses)):
+        key = frame_key("sparse", k, "points")
+        want = stores[0].path(key).read_bytes()
+        assert stores[1].path(key).read_bytes() == want
+        assert stores[2].path(key).read_bytes() == want
+    assert np.any(np.asarray(stores[1].read(frame_key("sparse", 1, "points")))[:, 3] > 0)
+
+
+def test_label_and_sparsify_checks_before_reading(tmp_path: Path) -> None:
+    from pipeline.export.prepare import PinholeCamera, label_and_sparsify
+
+    store = ArrayStore(tmp_path / "s")  # no frames: any read would fail with FileNotFoundError
+    hulls = mixed_hulls(back_projected(1), 1)
+    with pytest.raises(ValueError, match="poses"):
+        label_and_sparsify(str(store.root), hulls, np.eye(4))
+    for bad in (PinholeCamera(fx_px=-1.0), PinholeCamera(fx_px=52.0, cy_px=math.nan)):
+        with pytest.raises(ValueError, match=r"fx_px must be > 0|finite"):
+            label_and_sparsify(str(store.root), hulls, np.eye(4)[None], camera=bad)
+    with pytest.raises(ValueError, match="hull of cluster 7"):
+        label_and_sparsify(str(store.root), {7: np.zeros((0, 3))}, np.eye(4)[None])
+    with pytest.raises(FileNotFoundError):
+        label_and_sparsify(str(store.root), hulls, np.eye(4)[None])
+
+
+def test_labels_job_with_sparsify_equals_the_two_stages(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    """``labels.generate`` with ``sparsify`` records what ``labels.generate`` + ``frames.sparsify``
+    record: the same boxes and sparse frames, both audit entries, in one pass."""
+    from app.jobs.worker import Worker
+    from app.models import AuditEvent, JobStatus, Role
+    from app.services import jobs as job_service
+    from app.services import labeling, review
+    from app.services.storage import sequence_store
+    from pipeline.io.layout import frame_key, label_set_key
+    from tests.support.pipeline import clustered, simulated_sequence
+
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    run = clustered(runtime, session, sequence, min_cluster_points=300)
+    review.accept_all_proposed(session, cluster_set_id=run.id or 0, actor_id=None)
+    sid, data_dir, n = sequence.id or 0, runtime.settings.data_dir, sequence.frame_count
+    store = sequence_store(data_dir, sequence)
+    two = labeling.generate_labels(
+        session, data_dir=data_dir, sequence_id=sid, params=labeling.LabelParams(), actor_id=None
+    )
+    total = labeling.sparsify_sequence(
+        session, data_dir=data_dir, sequence_id=sid, params=labeling.SparsifyParams(),
+        actor_id=None,
+    )  # fmt: skip
+    keys = [frame_key("sparse", k, "points") for k in range(n)]
+    sparse = [store.path(key).read_bytes() for key in keys]
+    for key in keys:
+        store.delete(key)
+    job = job_service.enqueue(
+        session, kind="labels.generate", params={"sequence_id": sid, "sparsify": {}},
+        actor_id=None, actor_role=Role.lead,
+    )  # fmt: skip
+    assert Worker(engine=runtime.engine, settings=runtime.settings).run_once() is not None
+    row = job_service.get_job(session, job_id=job.id or 0)
+    session.refresh(row)
+    assert row.status == JobStatus.succeeded, row.error
+    assert row.result is not None
+    assert row.result["sparse_points"] == total
+    assert row.result["boxes"] == two.box_count > 0
+    one = labeling.latest_label_set(session, sequence_id=sid)
+    assert one is not None and one.id != two.id
+    assert (one.frame_count, one.labeled_frame_count) == (two.frame_count, two.labeled_frame_count)
+    np.testing.assert_array_equal(
+        store.read(label_set_key(one.id or 0)), store.read(label_set_key(two.id or 0))
+    )
+    assert [store.path(key).read_bytes() for key in keys] == sparse
+    actions = [a.action for a in session.exec(select(AuditEvent))]
+    assert actions.count("labels.generate") == 2
+    assert actions.count("sequence.sparsify") == 2

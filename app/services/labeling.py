@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
@@ -20,9 +22,17 @@ from app.services.storage import (
     storage_errors,
 )
 from pipeline.executor import Executor, SerialExecutor
+from pipeline.export.prepare import PinholeCamera, label_and_sparsify
+from pipeline.io.arraystore import ArrayStore
 from pipeline.io.frames import StoredFrames
 from pipeline.io.layout import MAP_POINTS_KEY, POSES_KEY, label_set_key
-from pipeline.labels import LabelConfig, label_sequence, labels_to_array, prepare_clusters
+from pipeline.labels import (
+    FrameLabel,
+    LabelConfig,
+    label_sequence,
+    labels_to_array,
+    prepare_clusters,
+)
 from pipeline.sparsify import SparsifyConfig, StoredFrameSparsifier
 
 
@@ -57,18 +67,21 @@ def latest_label_set(session: Session, *, sequence_id: int) -> LabelSet | None:
     ).first()
 
 
-def generate_labels(
-    session: Session,
-    *,
-    data_dir: Path,
-    sequence_id: int,
-    params: LabelParams,
-    actor_id: int | None,
-    executor: Executor | None = None,
-    on_progress: ProgressCallback | None = None,
-    job_id: int | None = None,
-) -> LabelSet:
-    """Label every frame with the accepted clusters of the latest run. Commits."""
+@dataclass(frozen=True)
+class _LabelInputs:
+    """What a label pass needs, checked: the sequence, its run, hulls and poses."""
+
+    sequence: Sequence
+    run_id: int
+    cluster_ids: dict[int, int]  # cluster label -> database id
+    hulls: dict[int, npt.NDArray[np.float64]]
+    poses: npt.NDArray[np.float64]
+    config: LabelConfig
+
+
+def _label_inputs(
+    session: Session, *, data_dir: Path, sequence_id: int, params: LabelParams
+) -> _LabelInputs:
     sequence = get_sequence(session, sequence_id=sequence_id)
     if params.require_review_complete and not sequence.review_complete:
         raise InvalidInput(f"the review of {sequence.name!r} is not marked complete")
@@ -88,29 +101,29 @@ def generate_labels(
         points = np.asarray(store.read(MAP_POINTS_KEY), dtype=np.float64)
         labels = np.asarray(store.read(current_labels_key(run)))
         poses = np.asarray(store.read(POSES_KEY))
-    by_label = {c.label: c for c in accepted}
+    by_label = {c.label: c.id for c in accepted if c.id is not None}
     hulls = prepare_clusters(points, labels, sorted(by_label))
     config = LabelConfig(max_range_m=params.max_range_m, min_points_inside=params.min_points_inside)
-    calib = sequence.calibration
-    with storage_errors():
-        per_frame = label_sequence(
-            hulls,
-            poses,
-            StoredFrames(str(store.root)).points,
-            config=config,
-            executor=executor,
-            on_progress=on_progress,
-            fx_px=calib.get("fx"),
-            fy_px=calib.get("fy"),
-            cx_px=calib.get("cx"),
-            cy_px=calib.get("cy"),
-        )
+    return _LabelInputs(sequence, run.id, by_label, hulls, poses, config)
+
+
+def _record_label_set(
+    session: Session,
+    *,
+    data_dir: Path,
+    inputs: _LabelInputs,
+    params: LabelParams,
+    per_frame: tuple[tuple[FrameLabel, ...], ...],
+    actor_id: int | None,
+    job_id: int | None,
+) -> LabelSet:
+    """Store the boxes and add the LabelSet row and its audit entry (not committed)."""
     boxes = labels_to_array(per_frame)
     if len(boxes):  # cluster labels -> database ids
-        boxes[:, 1] = [by_label[int(lab)].id for lab in boxes[:, 1]]
+        boxes[:, 1] = [inputs.cluster_ids[int(lab)] for lab in boxes[:, 1]]
     label_set = LabelSet(
-        sequence_id=sequence_id,
-        cluster_set_id=run.id,
+        sequence_id=inputs.sequence.id or 0,
+        cluster_set_id=inputs.run_id,
         params=params.model_dump(),
         frame_count=len(per_frame),
         labeled_frame_count=sum(1 for f in per_frame if f),
@@ -121,6 +134,7 @@ def generate_labels(
     session.flush()
     if label_set.id is None:
         raise RuntimeError("label set without id")
+    store = sequence_store(data_dir, inputs.sequence)
     key = label_set_key(label_set.id)
     try:
         with storage_errors():
@@ -133,13 +147,128 @@ def generate_labels(
             object_id=label_set.id,
             after={"boxes": len(boxes), "frames": label_set.labeled_frame_count},
         )
-        session.commit()
     except BaseException:
         session.rollback()
         store.delete(key, missing_ok=True)
         raise
+    return label_set
+
+
+def _commit_label_set(session: Session, store: ArrayStore, label_set: LabelSet) -> LabelSet:
+    try:
+        session.commit()
+    except BaseException:
+        session.rollback()
+        store.delete(label_set_key(label_set.id or 0), missing_ok=True)
+        raise
     session.refresh(label_set)
     return label_set
+
+
+def generate_labels(
+    session: Session,
+    *,
+    data_dir: Path,
+    sequence_id: int,
+    params: LabelParams,
+    actor_id: int | None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+    job_id: int | None = None,
+) -> LabelSet:
+    """Label every frame with the accepted clusters of the latest run. Commits."""
+    inputs = _label_inputs(session, data_dir=data_dir, sequence_id=sequence_id, params=params)
+    store = sequence_store(data_dir, inputs.sequence)
+    calib = inputs.sequence.calibration
+    with storage_errors():
+        per_frame = label_sequence(
+            inputs.hulls,
+            inputs.poses,
+            StoredFrames(str(store.root)).points,
+            config=inputs.config,
+            executor=executor,
+            on_progress=on_progress,
+            fx_px=calib.get("fx"),
+            fy_px=calib.get("fy"),
+            cx_px=calib.get("cx"),
+            cy_px=calib.get("cy"),
+        )
+    label_set = _record_label_set(
+        session, data_dir=data_dir, inputs=inputs, params=params, per_frame=per_frame,
+        actor_id=actor_id, job_id=job_id,
+    )  # fmt: skip
+    return _commit_label_set(session, store, label_set)
+
+
+def generate_labels_and_sparsify(
+    session: Session,
+    *,
+    data_dir: Path,
+    sequence_id: int,
+    params: LabelParams,
+    sparsify: SparsifyParams,
+    actor_id: int | None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+    job_id: int | None = None,
+) -> tuple[LabelSet, int]:
+    """:func:`generate_labels` and :func:`sparsify_sequence` in one pass over the frames. Commits.
+
+    Each frame is read and verified once (``pipeline.export.prepare.label_and_sparsify``); the
+    label set, the sparse frames and the audit entries (``labels.generate`` and
+    ``sequence.sparsify``) are those the two separate calls record. The label checks run before
+    any frame is read. Returns the label set and the total sparse point count. On an error no
+    label set is recorded; sparse frames already rewritten stay (as after a failed
+    ``sparsify_sequence``).
+    """
+    config = _sparsify_config(sparsify)
+    inputs = _label_inputs(session, data_dir=data_dir, sequence_id=sequence_id, params=params)
+    store = sequence_store(data_dir, inputs.sequence)
+    calib = inputs.sequence.calibration
+    camera = PinholeCamera(
+        fx_px=calib.get("fx"), fy_px=calib.get("fy"), cx_px=calib.get("cx"),
+        cy_px=calib.get("cy"), image_width_px=calib.get("image_width"),
+    )  # fmt: skip
+    with storage_errors():
+        frames = label_and_sparsify(
+            str(store.root), inputs.hulls, inputs.poses, label_config=inputs.config,
+            sparsify_config=config, camera=camera, executor=executor, on_progress=on_progress,
+        )  # fmt: skip
+    total = int(sum(f.sparse_points for f in frames))
+    label_set = _record_label_set(
+        session, data_dir=data_dir, inputs=inputs, params=params,
+        per_frame=tuple(f.labels for f in frames), actor_id=actor_id, job_id=job_id,
+    )  # fmt: skip
+    _record_sparsify(session, inputs.sequence, sparsify, total, actor_id)
+    return _commit_label_set(session, store, label_set), total
+
+
+def _sparsify_config(params: SparsifyParams) -> SparsifyConfig:
+    try:
+        return SparsifyConfig(
+            n_lines=params.n_lines,
+            min_elevation_deg=params.min_elevation_deg,
+            max_elevation_deg=params.max_elevation_deg,
+            n_azimuth_bins=params.n_azimuth_bins,
+            max_range_m=params.max_range_m,
+        )
+    except ValueError as exc:
+        raise InvalidInput(str(exc)) from exc
+
+
+def _record_sparsify(
+    session: Session, sequence: Sequence, params: SparsifyParams, total: int, actor_id: int | None
+) -> None:
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="sequence.sparsify",
+        object_type="sequence",
+        object_id=sequence.id,
+        after={**params.model_dump(), "points": total},
+    )
+    sequence.updated_at = utcnow()
+    session.add(sequence)
 
 
 def sparsify_sequence(
@@ -155,16 +284,7 @@ def sparsify_sequence(
     """Write ``sparse/NNNNNN.points`` for every frame; returns the total sparse point count."""
     sequence = get_sequence(session, sequence_id=sequence_id)
     store = sequence_store(data_dir, sequence)
-    try:
-        config = SparsifyConfig(
-            n_lines=params.n_lines,
-            min_elevation_deg=params.min_elevation_deg,
-            max_elevation_deg=params.max_elevation_deg,
-            n_azimuth_bins=params.n_azimuth_bins,
-            max_range_m=params.max_range_m,
-        )
-    except ValueError as exc:
-        raise InvalidInput(str(exc)) from exc
+    config = _sparsify_config(params)
     calib = sequence.calibration
     task = StoredFrameSparsifier(
         str(store.root),
@@ -180,16 +300,7 @@ def sparsify_sequence(
             task, list(range(sequence.frame_count)), on_progress=on_progress
         )
     total = int(sum(counts))
-    audit.record(
-        session,
-        user_id=actor_id,
-        action="sequence.sparsify",
-        object_type="sequence",
-        object_id=sequence_id,
-        after={**params.model_dump(), "points": total},
-    )
-    sequence.updated_at = utcnow()
-    session.add(sequence)
+    _record_sparsify(session, sequence, params, total, actor_id)
     session.commit()
     return total
 
@@ -206,6 +317,11 @@ class LabelJobParams(BaseModel):
 
     sequence_id: int = Field(ge=1)
     labels: LabelParams = Field(default_factory=LabelParams)
+    sparsify: SparsifyParams | None = Field(
+        default=None,
+        description="Also write the sparse frames (as frames.sparsify), in the same pass over "
+        "the frames: each frame is read once.",
+    )
 
 
 class SparsifyJobParams(BaseModel):

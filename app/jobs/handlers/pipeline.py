@@ -61,21 +61,26 @@ def cluster(ctx: JobContext, params: clustering_service.ClusterJobParams) -> dic
 
 
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
+    """``labels.generate``; with ``sparsify`` set, the sparse frames too, in the same pass."""
+    extra: dict[str, Any] = {}
     with _stage(ctx) as (session, executor, progress):
-        label_set = labeling_service.generate_labels(
-            session,
-            data_dir=ctx.settings.data_dir,
-            sequence_id=params.sequence_id,
-            params=params.labels,
-            actor_id=None,
-            executor=executor,
-            on_progress=progress,
-            job_id=ctx.job_id,
-        )
+        if params.sparsify is None:
+            label_set = labeling_service.generate_labels(
+                session, data_dir=ctx.settings.data_dir, sequence_id=params.sequence_id,
+                params=params.labels, actor_id=None, executor=executor, on_progress=progress,
+                job_id=ctx.job_id,
+            )  # fmt: skip
+        else:
+            label_set, extra["sparse_points"] = labeling_service.generate_labels_and_sparsify(
+                session, data_dir=ctx.settings.data_dir, sequence_id=params.sequence_id,
+                params=params.labels, sparsify=params.sparsify, actor_id=None,
+                executor=executor, on_progress=progress, job_id=ctx.job_id,
+            )  # fmt: skip
         return {
             "label_set_id": label_set.id,
             "boxes": label_set.box_count,
             "labeled_frames": label_set.labeled_frame_count,
+            **extra,
         }
 
 
