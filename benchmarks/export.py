@@ -33,7 +33,7 @@ on failure. The machine is shared: ``loadavg_1m_*`` show how busy it was.
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.export [--frames 2000] [--distinct 100] [--workers 2]
-        [--width 1280 --height 720] [--stride 9] [--separate]
+        [--width 1280 --height 720] [--stride 9] [--separate] [--compare]
 
 The last line of stdout is one JSON object with ``frames``, ``seconds``, ``peak_rss_mb`` and a
 per-stage breakdown.
@@ -208,6 +208,10 @@ def setup(distinct_dir: Path, seq: Path, data_dir: Path, workers: int) -> dict[s
     return figures
 
 
+def dataset_name(separate: bool) -> str:
+    return f"{DATASET}-separate" if separate else DATASET
+
+
 STAGE_KEYS = (
     "labels_sparsify_s", "labels_sparsify_cpu_s", "labels_s", "labels_cpu_s", "sparsify_s",
     "sparsify_cpu_s", "export_s", "export_cpu_s", "pool_shutdown_s",
@@ -281,7 +285,7 @@ def stages_main(data_dir: Path, workers: int, separate: bool) -> int:
                 t, cpu = time.perf_counter(), tree_cpu_s()
                 dataset = exports.export_dataset(
                     session, data_dir=data_dir, actor_id=None, executor=pool,
-                    params=exports.ExportParams(name=DATASET, sequences=[SEQUENCE],
+                    params=exports.ExportParams(name=dataset_name(separate), sequences=[SEQUENCE],
                                                 split="all_train"),
                 )  # fmt: skip
                 out["export_s"] = elapsed_since(t)
@@ -333,7 +337,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     source_bytes = distinct * (
         frame_bytes_estimate(width, height) + store_bytes_estimate(width, height)
     )
-    per_frame = store_bytes_estimate(width, height) + SPARSE_EXPORT_BYTES_PER_FRAME
+    per_frame = store_bytes_estimate(width, height) + SPARSE_EXPORT_BYTES_PER_FRAME * (
+        2 if args.compare else 1
+    )
     free = free_bytes(BENCH_TMP)
     min_free = int(args.min_free_gib * GIB)
     fit = frames_that_fit(frames, per_frame, free, min_free, source_bytes + FIXED_RESERVE_BYTES)
@@ -365,11 +371,26 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         build_repeated_folder(distinct_dir, seq, frames)
         prepared = setup(distinct_dir, seq, data_dir, args.workers)
         timed = run_stages(data_dir, args.workers, logs, args.separate)
-        export_dir = data_dir / "exports" / DATASET
+        compared: dict[str, Any] | None = None
+        if args.compare:  # the other way, on the same store, after the first (same cache state)
+            other = run_stages(data_dir, args.workers, logs, not args.separate)
+            compared = {
+                "stages": "combined" if args.separate else "separate",
+                **{k: other[k] for k in (*STAGE_KEYS, "seconds") if k in other},
+                "sampled_tree_cpu_s": other.get("sampled_tree_cpu_s"),
+                "peak_rss_mb": round(other["_peak"] / MB, 1),
+                "loadavg_1m_end": round(os.getloadavg()[0], 2),
+            }
+        export_dir = data_dir / "exports" / dataset_name(args.separate)
         export_bytes = tree_bytes(export_dir)
-        velodyne = len(list((export_dir / "training" / "velodyne").glob("*.bin")))
-        if velodyne != frames:
-            raise SystemExit(f"the export holds {velodyne} frames, expected {frames}")
+        names = [dataset_name(args.separate)] + (
+            [dataset_name(not args.separate)] if args.compare else []
+        )
+        for name in names:
+            folder = data_dir / "exports" / name
+            velodyne = len(list((folder / "training" / "velodyne").glob("*.bin")))
+            if velodyne != frames:
+                raise SystemExit(f"the export {name} holds {velodyne} frames, expected {frames}")
     finally:
         remove_scratch(work)
     peak, peak_pss = timed.pop("_peak"), timed.pop("_peak_pss")
@@ -398,6 +419,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "target_peak_rss_mb": TARGET_PEAK_BYTES / MB,
         "peak_pss_mb": round(peak_pss / MB, 1),
         "meets_target": seconds < TARGET_SECONDS and peak < TARGET_PEAK_BYTES,
+        "compared": compared,
     }
     figures["frames_per_s"] = round(figures["frames"] / seconds, 2)
     figures["frames"] = figures.pop("frames")
@@ -423,6 +445,11 @@ def main(argv: list[str] | None = None) -> int:
         "--separate",
         action="store_true",
         help="labels, then sparsify, as two passes over the frames (the default: one pass)",
+    )
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="then time the other way too (separate or combined), on the same store",
     )
     parser.add_argument("--stages", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
