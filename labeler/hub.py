@@ -30,7 +30,7 @@ from labeler.panel import ViserClientView
 from labeler.scene import SequenceScene
 from labeler.session import Actor, ReviewSession
 from labeler.tickets import TICKET_HEADER, TICKET_TTL_S, TicketBook, TicketRejected
-from labeler.viser_internals import on_raw_connect, raw_connection
+from labeler.viser_internals import live_client_ids, on_raw_connect, raw_connection
 
 __all__ = ["TICKET_HEADER", "ReviewHub", "SequenceServer"]
 
@@ -189,7 +189,11 @@ class ReviewHub:
             log.exception("review view: ticket check failed for client %s", client_id)
             await connection.close(POLICY_VIOLATION, "a valid review ticket is required")
             return
+        live = live_client_ids(running.server)
         with running.lock:
+            # forget accepted clients that left before viser's connect callback (no camera message)
+            for gone in [cid for cid in running.pending if cid not in live]:
+                del running.pending[gone]
             running.pending[client_id] = actor
 
     def _actor(self, user_id: int) -> Actor:

@@ -18,14 +18,9 @@ import numpy.typing as npt
 import viser
 
 from labeler.geometry import CameraView
-from labeler.session import (
-    NO_SELECTION,
-    NoticeKind,
-    PanelState,
-    ReviewSession,
-    option_id,
-)
+from labeler.session import ReviewSession
 from labeler.state import DRAW_COLOR, SELECTED_COLOR, STATUS_COLORS
+from labeler.view import NO_SELECTION, NoticeKind, PanelState, option_id
 from pipeline.geometry.boxes import Box3D
 
 log = logging.getLogger(__name__)

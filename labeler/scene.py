@@ -208,8 +208,10 @@ class SequenceScene:
         segments, colors = self.box_lines(self._state)
         with self.server.atomic():
             handle = self.server.scene.get_handle_by_name(MAP_NODE)
-            if handle is not None and isinstance(handle, viser.PointCloudHandle):
-                handle.colors = self._state.colors(self.map.lod)
+            if isinstance(handle, viser.PointCloudHandle):
+                point_colors = self._state.colors(self.map.lod)
+                if not np.array_equal(handle.colors, point_colors):  # a decision changed points
+                    handle.colors = point_colors
             if len(segments) == 0:
                 self.server.scene.remove_by_name(BOXES_NODE)
                 return

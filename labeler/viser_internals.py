@@ -53,6 +53,11 @@ def raw_connection(
     return connection, {str(k).lower(): str(v) for k, v in headers.raw_items()}
 
 
+def live_client_ids(server: viser.ViserServer) -> set[int]:
+    """Ids of the websockets viser holds open right now."""
+    return set(_websock_server(server)._live_connections)
+
+
 def on_raw_connect(server: viser.ViserServer, callback: Callable[[int], Awaitable[None]]) -> None:
     """Run ``callback(client_id)`` on viser's event loop for every new websocket, before viser sends
     it anything (the infra-level hook; viser's public ``on_client_connect`` fires only later, after

@@ -25,7 +25,9 @@ from app.services import sequences as sequence_service
 from app.services.errors import Conflict, NotFound
 from labeler.hub import TICKET_HEADER, ReviewHub
 from labeler.panel import ViserClientView
+from labeler.scene import BOXES_NODE, MAP_NODE
 from labeler.session import ReviewSession
+from labeler.state import STATUS_COLORS
 from labeler.tickets import TicketBook, TicketRejected
 from labeler.viser_internals import raw_connection
 from tests.conftest import make_user
@@ -223,6 +225,40 @@ def test_an_accepted_client_gets_a_live_review_session(
     while running.sessions:  # the disconnect detaches the session
         assert time.monotonic() < deadline
         time.sleep(0.05)
+
+
+def test_shared_nodes_follow_committed_changes(
+    hub: ReviewHub, session: Session, toy: ToyRun
+) -> None:
+    hub.ensure(toy.sequence_id)
+    running = hub.running(toy.sequence_id)
+    assert running is not None
+    scene, shared = running.scene, running.server.scene
+    cloud = shared.get_handle_by_name(MAP_NODE)
+    boxes = shared.get_handle_by_name(BOXES_NODE)
+    assert isinstance(cloud, viser.PointCloudHandle)
+    assert isinstance(boxes, viser.LineSegmentsHandle)
+    lod = scene.map.lod
+    assert len(cloud.points) == len(lod) == 25  # the non-ground points, re-centred
+    np.testing.assert_allclose(cloud.points, scene.map.frame.to_view(toy.points[lod]), atol=1e-6)
+    a_points = toy.labels[lod] == 0
+    proposed, accepted = (
+        STATUS_COLORS[ClusterStatus.proposed],
+        STATUS_COLORS[ClusterStatus.accepted],
+    )
+    assert (cloud.colors[a_points] == proposed).all()
+    assert boxes.points.shape == (36, 2, 3)
+    review.apply_action(session, cluster_id=toy.a, action=review.ReviewAction.accept, version=1,
+                        actor_id=None, actor_role=None)  # fmt: skip
+    scene.refresh()
+    assert (cloud.colors[a_points] == accepted).all()
+    assert (cloud.colors[~a_points] != accepted).all()
+    boxes = shared.get_handle_by_name(BOXES_NODE)  # rebuilt as one new primitive
+    assert isinstance(boxes, viser.LineSegmentsHandle)
+    ids = list(scene.state.clusters)
+    first = 12 * ids.index(toy.a)
+    assert (boxes.colors[first : first + 12] == accepted).all()
+    assert (np.delete(boxes.colors, np.s_[first : first + 12], axis=0) == proposed).all()
 
 
 def test_close_stops_the_servers(runtime: Runtime, toy: ToyRun) -> None:

@@ -14,18 +14,11 @@ from sqlmodel import Session
 from app.models import Cluster, ClusterStatus, Role, Sequence, User
 from app.runtime import Runtime
 from app.services import review
+from labeler.drawing import RECT_NODE
 from labeler.geometry import CameraView
 from labeler.scene import GROUND_NODE, MAP_NODE, SequenceScene
-from labeler.session import (
-    NO_SELECTION,
-    RECT_NODE,
-    STALE_TITLE,
-    Actor,
-    Mode,
-    PanelState,
-    ReviewSession,
-    option_id,
-)
+from labeler.session import STALE_TITLE, ReviewSession
+from labeler.view import NO_SELECTION, Actor, Mode, PanelState, option_id
 from pipeline.geometry.boxes import Box3D
 from tests.conftest import make_user
 from tests.support.review import A_IDX, B_IDX, D_IDX, FREE_POINT, FREE_TREE, ToyRun, toy_run
