@@ -616,7 +616,11 @@ def sparsify(
         rgb = np.asarray(colors)
         if rgb.shape[:-1] != pts.shape[:-1] or rgb.shape[-1:] != (3,):
             raise ValueError(f"colors shape {rgb.shape} must match points shape {pts.shape}")
-        grey = rgb.reshape(-1, 3)[kept].astype(np.float64).mean(axis=1) / 255.0
+        picked = np.take(rgb.reshape(-1, 3), kept, axis=0)
+        if picked.dtype == np.uint8:  # the exact integer sum: the same float64 mean, faster
+            grey = picked.sum(axis=1, dtype=np.uint16).astype(np.float64) / 3.0 / 255.0
+        else:
+            grey = picked.astype(np.float64).mean(axis=1) / 255.0
         out[:, 3] = grey.astype(np.float32)
     return out
 

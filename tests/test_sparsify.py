@@ -110,6 +110,17 @@ def test_colors_give_grey_intensity_and_max_range_drops_far_points() -> None:
     assert len(sparsify(pts, config=replace(TOY, max_range_m=15.0))) == 1
 
 
+def test_uint8_colours_give_the_float_mean_exactly() -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([1, -3, -2], [10, 3, 2], size=(5000, 3)).astype(np.float32)
+    colors = rng.integers(0, 256, size=(5000, 3), dtype=np.uint8)
+    colors[:3] = [[255, 255, 255], [0, 0, 0], [255, 255, 254]]
+    a = sparsify(pts, fx_px=50.0, image_width_px=64, colors=colors)
+    b = sparsify(pts, fx_px=50.0, image_width_px=64, colors=colors.astype(np.float64))
+    np.testing.assert_array_equal(a, b)  # the integer sum path and mean(float64) agree bit for bit
+    assert np.all(a[:, 3] <= 1.0) and np.any(a[:, 3] > 0.0)
+
+
 def test_deterministic_and_order_independent() -> None:
     rng = np.random.default_rng(0)
     pts = rng.uniform([1, -3, -2], [10, 3, 2], size=(2000, 3)).astype(np.float32)
