@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
-from labeler.geometry import CameraView
+from labeler.geometry import CameraView, box_segments
 from labeler.session import ReviewSession
 from labeler.state import DRAW_COLOR, SELECTED_COLOR, STATUS_COLORS
 from labeler.view import NO_SELECTION, NoticeKind, PanelState, option_id
@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 SELECTION_NODE = "/selection/box"
 DRAW_NODE = "/draw"
 DETAIL_POINT_SIZE_M = 0.02
+SELECTION_LINE_PX = 4.0
 HOTKEYS: tuple[tuple[str, str, str], ...] = (
     ("A", "Accept cluster", "accept"),
     ("D", "Delete cluster", "delete"),
@@ -200,13 +201,12 @@ class ViserClientView:
         if box_view is None:
             self.client.scene.remove_by_name(SELECTION_NODE)
             return
-        self.client.scene.add_box(
+        self.client.scene.add_line_segments(
             SELECTION_NODE,
-            color=SELECTED_COLOR,
-            dimensions=(box_view.dx, box_view.dy, box_view.dz),
-            wireframe=True,
-            position=(box_view.x, box_view.y, box_view.z),
-            wxyz=_yaw_wxyz(box_view.yaw),
+            points=box_segments(box_view.as_array()),
+            colors=SELECTED_COLOR,
+            thickness=SELECTION_LINE_PX,
+            thickness_units="screen",
         )
 
     def show_draw_box(self, box_view: Box3D | None) -> None:
@@ -252,9 +252,9 @@ class ViserClientView:
             direction = np.array([-1.0, -1.0, 0.8])
         norm = np.linalg.norm(direction)
         direction = direction / norm if norm > 1e-9 else np.array([-0.62, -0.62, 0.48])
-        with self.client.atomic():
-            camera.look_at = target
+        with self.client.atomic():  # position first: viser moves look_at along with it
             camera.position = target + direction * distance_m
+            camera.look_at = target
 
     def camera(self) -> CameraView | None:
         camera = self.client.camera
@@ -275,10 +275,6 @@ def _call(action: Callable[[], Any]) -> Callable[[Any], None]:
         action()
 
     return run
-
-
-def _yaw_wxyz(yaw: float) -> tuple[float, float, float, float]:
-    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
 
 
 def _info_markdown(panel: PanelState) -> str:

@@ -82,7 +82,7 @@ class ReviewSession:
             total = p.reviewed + p.remaining
             text = f"reviewed {p.reviewed} / total {total}"
             if p.candidate:
-                text += f" ({p.candidate} small candidates)"
+                text += f" ({p.candidate} candidates)"
             history = [] if info is None else history_lines(self.scene.engine, cluster_id=info.id)
             return PanelState(
                 selected=info,

@@ -31,7 +31,7 @@ STATUS_COLORS: dict[ClusterStatus, tuple[int, int, int]] = {
 FREE_COLOR = (150, 150, 150)
 GROUND_COLOR = (125, 100, 70)
 TRAJECTORY_COLOR = (230, 60, 230)
-SELECTED_COLOR = (255, 255, 255)
+SELECTED_COLOR = (20, 20, 20)  # black: viser's background is white
 DRAW_COLOR = (0, 230, 230)
 RECT_COLOR = (255, 255, 0)
 
