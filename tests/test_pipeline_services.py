@@ -147,6 +147,26 @@ def test_review_actions_versions_and_roles(
                                    action=review.ReviewAction.restore, version=promoted.version,
                                    actor_id=None, actor_role=Role.annotator)  # fmt: skip
         assert back.status == ClusterStatus.candidate
+    # Restore goes back to what the run made of the cluster, whatever its size (a big trunkless
+    # cluster is a candidate); without a recorded run status, by point count.
+    assert all(c.run_status == c.status for c in rows)  # after review round trips
+    big = next(c for c in rows if c.id != cid and c.status == ClusterStatus.proposed)
+    for run_status, points, expected in (
+        (ClusterStatus.candidate, SMALL["min_cluster_points"] * 10, ClusterStatus.candidate),
+        (None, SMALL["min_cluster_points"] - 1, ClusterStatus.candidate),
+        (None, SMALL["min_cluster_points"], ClusterStatus.proposed),
+    ):
+        session.refresh(big)
+        big.run_status, big.point_count = run_status, points
+        session.add(big)
+        session.commit()
+        done = review.apply_action(session, cluster_id=big.id or 0,
+                                   action=review.ReviewAction.delete, version=big.version,
+                                   actor_id=None, actor_role=Role.annotator)  # fmt: skip
+        back = review.apply_action(session, cluster_id=big.id or 0,
+                                   action=review.ReviewAction.restore, version=done.version,
+                                   actor_id=None, actor_role=Role.annotator)  # fmt: skip
+        assert back.status == expected, (run_status, points)
 
 
 def test_reclustering_carries_review_over(

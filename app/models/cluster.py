@@ -103,6 +103,13 @@ class Cluster(ClusterBase, table=True):
         ondelete="SET NULL",
         description="The reviewed cluster of an earlier run whose decision this one inherits.",
     )
+    run_status: ClusterStatus | None = Field(
+        default=None,
+        sa_column=enum_column(ClusterStatus, nullable=True),
+        description="What the clustering run classified the cluster as (proposed or candidate), "
+        "where a restore returns it; None for clusters drawn or split by hand and for clusters "
+        "stored before revision 0004 (a restore then goes by point count).",
+    )
     reviewed_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
     reviewed_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     note: str = Field(default="", max_length=500, description="Why an edit changed it, if it did.")

@@ -39,7 +39,7 @@ class UTCDateTime(TypeDecorator[datetime]):
 JSONType = JSON
 
 
-def enum_column(enum_cls: type[Any], *, index: bool = False) -> Column[Any]:
+def enum_column(enum_cls: type[Any], *, index: bool = False, nullable: bool = False) -> Column[Any]:
     """A VARCHAR(16) column that loads as ``enum_cls`` members (stored by value, no DB enum type)."""
     return Column(
         SAEnum(
@@ -49,6 +49,6 @@ def enum_column(enum_cls: type[Any], *, index: bool = False) -> Column[Any]:
             length=16,
             values_callable=lambda members: [m.value for m in members],
         ),
-        nullable=False,
+        nullable=nullable,
         index=index,
     )

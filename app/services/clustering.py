@@ -45,6 +45,11 @@ class ClusterParams(BaseModel):
     min_cluster_points: int = Field(default=2000, ge=1)
     min_candidate_points: int = Field(default=100, ge=1)
     seed: int = Field(default=0, ge=0)
+    trunks: bool = Field(
+        default=True,
+        description="Propose only clusters with a trunk (pipeline.cluster.trunk); the others "
+        "become candidates. False: the paper's rule, every cluster of min_cluster_points.",
+    )
 
     def to_config(self) -> ClusterConfig:
         try:
@@ -60,6 +65,7 @@ class ClusterParams(BaseModel):
                 min_samples=self.min_samples,
                 min_cluster_points=self.min_cluster_points,
                 min_candidate_points=self.min_candidate_points,
+                trunks=self.trunks,
             )
         except ValueError as exc:
             raise InvalidInput(str(exc)) from exc
@@ -166,10 +172,12 @@ def cluster_sequence(
 def _row(cluster_set_id: int, label: int, summary: Any, result: ClusteringResult) -> Cluster:
     g = summary.geometry
     box = g.box
+    status = ClusterStatus.candidate if summary.is_candidate else ClusterStatus.proposed
     return Cluster(
         cluster_set_id=cluster_set_id,
         label=label,
-        status=ClusterStatus.candidate if summary.is_candidate else ClusterStatus.proposed,
+        status=status,
+        run_status=status,
         source=ClusterSource.auto,
         box_cx=box.x, box_cy=box.y, box_cz=box.z,
         box_dx=box.dx, box_dy=box.dy, box_dz=box.dz, box_yaw=box.yaw,

@@ -9,9 +9,12 @@ action      from                                    to
 accept      proposed                                accepted
 promote     candidate                               accepted
 delete      proposed, accepted, candidate           deleted
-restore     accepted, deleted                       proposed (or candidate when smaller than the run's
-                                                    ``min_cluster_points``)
+restore     accepted, deleted                       what the clustering run made of it
+                                                    (``Cluster.run_status``: proposed or candidate)
 ==========  ======================================  ==========================
+
+A cluster without a ``run_status`` (drawn or split by hand, or stored before it was recorded) is
+restored as a candidate when it is smaller than the run's ``min_cluster_points``, else as proposed.
 
 A cluster without points of its own (merged into another, or a drawing that was undone) cannot be
 restored; undo the merge instead.
@@ -58,6 +61,8 @@ def _target(cluster: Cluster, action: ReviewAction, session: Session) -> Cluster
         return ClusterStatus.accepted
     if action == ReviewAction.delete:
         return ClusterStatus.deleted
+    if cluster.run_status is not None:
+        return cluster.run_status
     run = session.get(ClusterSet, cluster.cluster_set_id)
     threshold = int((run.params if run else {}).get("min_cluster_points", 0))
     return ClusterStatus.candidate if cluster.point_count < threshold else ClusterStatus.proposed
