@@ -520,7 +520,9 @@ def _select_on_rays(
     # Per cell: (key << 32) | pixel of its winner, so that the band can be merged by a minimum.
     best = np.full(grid.n_cells, np.iinfo(np.uint64).max, dtype=np.uint64)
     for table in grid.tables:
-        keys = np.take(key, table.pixels)  # (L, n): slot by cell
+        # (L, n): slot by cell. Every index is in range; mode='wrap' only skips numpy's
+        # separate bounds-check pass over the indices (same result, faster).
+        keys = np.take(key, table.pixels, mode="wrap")
         low = keys.min(axis=0)
         origin = low == 0
         if origin.any():  # a point at the origin has no direction: it must not win
@@ -533,7 +535,7 @@ def _select_on_rays(
         np.multiply(hit, table.countdown, out=hit)
         first = hit.max(axis=0).astype(np.intp)
         first *= len(table.cells)
-        winner = np.take(table.pixels.ravel(), table.pick_base - first)
+        winner = np.take(table.pixels.ravel(), table.pick_base - first, mode="wrap")
         packed = low.astype(np.uint64)
         packed <<= np.uint64(32)
         packed |= winner.view(np.uint64)
