@@ -17,7 +17,9 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from labeler.drawing import RECT_NODE
 from labeler.geometry import CameraView, box_segments
+from labeler.scene import GROUND_NODE, MAP_NODE
 from labeler.session import ReviewSession
 from labeler.state import DRAW_COLOR, SELECTED_COLOR, STATUS_COLORS
 from labeler.view import NO_SELECTION, NoticeKind, PanelState, option_id
@@ -27,7 +29,8 @@ log = logging.getLogger(__name__)
 
 SELECTION_NODE = "/selection/box"
 DRAW_NODE = "/draw"
-DETAIL_POINT_SIZE_M = 0.02
+POINT_SIZES_M = {MAP_NODE: 0.025, GROUND_NODE: 0.04, RECT_NODE: 0.06}
+"""Full detail is finer than the LOD cloud; a rectangle selection is drawn over it, larger."""
 SELECTION_LINE_PX = 4.0
 HOTKEYS: tuple[tuple[str, str, str], ...] = (
     ("A", "Accept cluster", "accept"),
@@ -238,7 +241,7 @@ class ViserClientView:
             name,
             points=np.ascontiguousarray(points, dtype=np.float32),
             colors=colors if colors is not None else (200, 200, 200),
-            point_size=DETAIL_POINT_SIZE_M,
+            point_size=POINT_SIZES_M.get(name, 0.04),
             precision="float32",
             point_shading="flat",
         )

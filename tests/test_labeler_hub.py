@@ -18,11 +18,12 @@ import websockets
 from sqlmodel import Session
 from websockets.asyncio.client import connect
 
-from app.models import ClusterStatus, Role, SequenceCreate, User, UserUpdate
+from app.models import Cluster, ClusterSet, ClusterStatus, Role, SequenceCreate, User, UserUpdate
 from app.runtime import Runtime
 from app.services import review, users
 from app.services import sequences as sequence_service
 from app.services.errors import Conflict, NotFound
+from app.services.storage import sequence_store
 from labeler.hub import TICKET_HEADER, ReviewHub
 from labeler.panel import ViserClientView
 from labeler.scene import BOXES_NODE, MAP_NODE
@@ -30,6 +31,8 @@ from labeler.session import ReviewSession
 from labeler.state import STATUS_COLORS
 from labeler.tickets import TicketBook, TicketRejected
 from labeler.viser_internals import raw_connection
+from pipeline.geometry.boxes import axis_aligned_from_points
+from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
 from tests.conftest import make_user
 from tests.support.review import ToyRun, toy_run
 
@@ -259,6 +262,79 @@ def test_shared_nodes_follow_committed_changes(
     first = 12 * ids.index(toy.a)
     assert (boxes.colors[first : first + 12] == accepted).all()
     assert (np.delete(boxes.colors, np.s_[first : first + 12], axis=0) == proposed).all()
+
+
+def _forest(
+    session: Session, data_dir: Path, *, trees: int, points_per_tree: int
+) -> tuple[int, int]:
+    """A synthetic run far from the origin: ``trees`` clusters on a grid, plus ground (ids)."""
+    sequence = sequence_service.create_sequence(
+        session, data=SequenceCreate(name="forest"), data_dir=data_dir, actor_id=None
+    )
+    rng = np.random.default_rng(0)
+    side = int(np.ceil(np.sqrt(trees)))
+    centres = np.array([(3.0 * (i % side), 3.0 * (i // side)) for i in range(trees)])
+    offset = np.array([612_000.0, 5_100_000.0, 240.0])  # UTM-like
+    parts = [c + rng.normal(0, 0.15, size=(points_per_tree, 2)) for c in centres]
+    trunks = np.column_stack(
+        [np.concatenate(parts), rng.uniform(0.1, 4.0, trees * points_per_tree)]
+    )
+    ground = np.column_stack(
+        [rng.uniform(-2, 3 * side, size=(trees * 50, 2)), np.zeros(trees * 50)]
+    )
+    points = (np.vstack([trunks, ground]) + offset).astype(np.float32)
+    labels = np.concatenate(
+        [np.repeat(np.arange(trees), points_per_tree), np.full(len(ground), -1)]
+    )
+    is_ground = np.arange(len(points)) >= len(trunks)
+    sequence.map_point_count = len(points)
+    run = ClusterSet(
+        sequence_id=sequence.id or 0, params={"min_cluster_points": 5}, cluster_count=trees
+    )
+    session.add(run)
+    session.flush()
+    assert run.id is not None
+    store = sequence_store(data_dir, sequence)
+    store.write(MAP_POINTS_KEY, points)
+    store.write(clusterset_labels_key(run.id), labels.astype(np.int32))
+    store.write(clusterset_ground_key(run.id), is_ground)
+    for label in range(trees):
+        box = axis_aligned_from_points(points[labels == label].astype(np.float64))
+        session.add(Cluster(
+            cluster_set_id=run.id, label=label, point_count=points_per_tree,
+            box_cx=box.x, box_cy=box.y, box_cz=box.z, box_dx=box.dx, box_dy=box.dy, box_dz=box.dz,
+        ))  # fmt: skip
+    session.commit()
+    return sequence.id or 0, run.id
+
+
+def test_hundreds_of_clusters_are_one_box_primitive_and_refresh_quickly(
+    hub: ReviewHub, runtime: Runtime, session: Session
+) -> None:
+    sequence_id, _run = _forest(
+        session, runtime.settings.data_dir, trees=600, points_per_tree=400
+    )
+    runtime.settings.viewer_lod_points = 100_000
+    started = time.perf_counter()
+    hub.ensure(sequence_id)
+    opened = time.perf_counter() - started
+    running = hub.running(sequence_id)
+    assert running is not None
+    scene, shared = running.scene, running.server.scene
+    boxes = shared.get_handle_by_name(BOXES_NODE)
+    cloud = shared.get_handle_by_name(MAP_NODE)
+    assert isinstance(boxes, viser.LineSegmentsHandle) and isinstance(cloud, viser.PointCloudHandle)
+    assert boxes.points.shape == (600 * 12, 2, 3)
+    assert len(cloud.points) <= 100_000
+    assert np.abs(cloud.points).max() < 60  # re-centred although the map is at UTM coordinates
+    first = next(iter(scene.state.clusters))
+    review.apply_action(session, cluster_id=first, action=review.ReviewAction.accept, version=1,
+                        actor_id=None, actor_role=None)  # fmt: skip
+    started = time.perf_counter()
+    scene.refresh()
+    refreshed = time.perf_counter() - started
+    assert scene.state.clusters[first].status == ClusterStatus.accepted
+    assert opened < 20 and refreshed < 2.0, (opened, refreshed)
 
 
 def test_close_stops_the_servers(runtime: Runtime, toy: ToyRun) -> None:
