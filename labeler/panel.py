@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from app.models import Role
 from labeler.drawing import RECT_NODE
 from labeler.geometry import CameraView, box_segments
 from labeler.scene import GROUND_NODE, MAP_NODE
@@ -79,7 +80,8 @@ class ViserClientView:
         self.session = session
         gui = self.client.gui
         actor = session.actor
-        gui.add_markdown(f"**{self.title}** · {actor.username} ({actor.role})")
+        read_only = "" if Role(actor.role).at_least(Role.annotator) else " — read only"
+        gui.add_markdown(f"**{self.title}** · {actor.username} ({actor.role}){read_only}")
         self._progress = gui.add_markdown("")
         gui.add_html(legend_html())
         self._dropdown = gui.add_dropdown("Cluster", [NO_SELECTION])
@@ -88,11 +90,12 @@ class ViserClientView:
             for label, method in (
                 ("Accept", session.accept), ("Delete", session.delete),
                 ("Restore", session.restore), ("Promote", session.promote),
-                ("Next unreviewed", session.next_unreviewed),
-                ("Previous unreviewed", session.previous_unreviewed),
-                ("Undo", session.undo), ("Redo", session.redo),
             ):  # fmt: skip
                 self._button(label, method)
+            self._button("Next unreviewed", session.next_unreviewed, edits=False)
+            self._button("Previous unreviewed", session.previous_unreviewed, edits=False)
+            self._button("Undo", session.undo)
+            self._button("Redo", session.redo)
         with gui.add_folder("Edit"):
             self._button("Fit box", session.fit_box)
             self._button("Merge", session.merge)
@@ -114,8 +117,8 @@ class ViserClientView:
             gui.add_markdown("Shift-drag in the view to select free points:")
             self._button("Add tree from selection", session.add_tree_from_selection)
         with gui.add_folder("View"):
-            self._button("Toggle ground", session.toggle_ground)
-            self._button("Full detail", session.full_detail)
+            self._button("Toggle ground", session.toggle_ground, edits=False)
+            self._button("Full detail", session.full_detail, edits=False)
         self._info = gui.add_markdown("")
         self._button("Mark review complete", session.mark_review_complete)
         for key, label, name in HOTKEYS:
@@ -125,8 +128,12 @@ class ViserClientView:
         self.client.scene.on_rect_select(modifier="shift")(self._guard(self._on_rect))
         session.render()
 
-    def _button(self, label: str, action: Callable[[], Any]) -> None:
-        self.client.gui.add_button(label).on_click(self._guard(_call(action)))
+    def _button(self, label: str, action: Callable[[], Any], *, edits: bool = True) -> None:
+        """A button; editing ones are disabled for users below the annotator role."""
+        assert self.session is not None
+        read_only = not Role(self.session.actor.role).at_least(Role.annotator)
+        button = self.client.gui.add_button(label, disabled=edits and read_only)
+        button.on_click(self._guard(_call(action)))
 
     def _guard(self, fn: Callable[[Any], Any]) -> Callable[[Any], None]:
         def run(event: Any) -> None:

@@ -158,6 +158,7 @@ class SequenceScene:
         return pending
 
     def _watch(self) -> None:
+        failure: str | None = None
         while not self._stop.is_set():
             self._wake.wait(self.settings.viewer_poll_s)
             self._wake.clear()
@@ -165,8 +166,11 @@ class SequenceScene:
                 return
             try:
                 self.poll_once()
-            except Exception:
-                log.exception("review view of sequence %s: polling failed", self.sequence_id)
+                failure = None
+            except Exception as exc:  # e.g. the database is busy, or the sequence was deleted
+                if repr(exc) != failure:  # log each new failure once, not every second
+                    log.exception("review view of sequence %s: polling failed", self.sequence_id)
+                failure = repr(exc)
 
     # -- drawing (server scope) ---------------------------------------------------------------------
 

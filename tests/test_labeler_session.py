@@ -11,7 +11,7 @@ import numpy.typing as npt
 import pytest
 from sqlmodel import Session
 
-from app.models import Cluster, ClusterStatus, Role, Sequence, User
+from app.models import Cluster, ClusterSet, ClusterStatus, Role, Sequence, User
 from app.runtime import Runtime
 from app.services import review
 from labeler.drawing import RECT_NODE
@@ -20,8 +20,18 @@ from labeler.scene import GROUND_NODE, MAP_NODE, SequenceScene
 from labeler.session import STALE_TITLE, ReviewSession
 from labeler.view import NO_SELECTION, Actor, Mode, PanelState, option_id
 from pipeline.geometry.boxes import Box3D
+from pipeline.io.layout import clusterset_ground_key, clusterset_labels_key
 from tests.conftest import make_user
-from tests.support.review import A_IDX, B_IDX, D_IDX, FREE_POINT, FREE_TREE, ToyRun, toy_run
+from tests.support.review import (
+    A_IDX,
+    B_IDX,
+    D_IDX,
+    FREE_POINT,
+    FREE_TREE,
+    ToyRun,
+    toy_points,
+    toy_run,
+)
 
 TREE_BOX = Box3D(8.0, 2.0, 1.0, 1.0, 1.0, 2.2)  # the free tree (+ ground point 21, B's stray 48)
 
@@ -388,3 +398,33 @@ def test_changes_from_elsewhere_reach_every_listener(
     s1.close()
     s2.close()
     assert not scene.poll_once()
+
+
+def test_a_new_clustering_run_replaces_the_map_and_resets_client_extras(
+    session: Session, scene: SequenceScene, toy: ToyRun, ann: User
+) -> None:
+    s, view = _session(scene, ann)
+    scene.add_listener(s)
+    s.select(toy.a)
+    s.toggle_ground()
+    s.full_detail()
+    assert {GROUND_NODE, MAP_NODE} <= set(view.clouds)
+    # a new run of the same map (as `arborist cluster` makes it): one cluster, the free tree
+    run = ClusterSet(sequence_id=toy.sequence_id, params={"min_cluster_points": 2}, cluster_count=1)
+    session.add(run)
+    session.flush()
+    assert run.id is not None
+    _points, labels, ground = toy_points()
+    labels[:] = -1
+    labels[FREE_TREE] = 0
+    toy.store.write(clusterset_labels_key(run.id), labels)
+    toy.store.write(clusterset_ground_key(run.id), ground)
+    session.add(Cluster(cluster_set_id=run.id, label=0, point_count=4, box_cx=8.0, box_cy=2.0,
+                        box_cz=1.25, box_dx=0.0, box_dy=0.0, box_dz=1.5))  # fmt: skip
+    session.commit()
+    assert scene.poll_once()
+    assert scene.map.run_id == run.id and scene.state.run_id == run.id
+    assert [c.point_count for c in scene.state.clusters.values()] == [4]
+    assert s.selected is None  # cluster A belongs to the old run
+    assert view.clouds == {}  # ground and full detail were dropped with the old map
+    assert s.next_unreviewed() == next(iter(scene.state.clusters))
