@@ -311,9 +311,7 @@ def _forest(
 def test_hundreds_of_clusters_are_one_box_primitive_and_refresh_quickly(
     hub: ReviewHub, runtime: Runtime, session: Session
 ) -> None:
-    sequence_id, _run = _forest(
-        session, runtime.settings.data_dir, trees=600, points_per_tree=400
-    )
+    sequence_id, _run = _forest(session, runtime.settings.data_dir, trees=600, points_per_tree=400)
     runtime.settings.viewer_lod_points = 100_000
     started = time.perf_counter()
     hub.ensure(sequence_id)
