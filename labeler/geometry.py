@@ -59,12 +59,18 @@ class ViewFrame:
         return Box3D(float(x), float(y), float(z), box.dx, box.dy, box.dz, box.yaw)
 
 
-def voxel_downsample(
-    points: npt.NDArray[np.floating], budget: int, *, start_voxel_m: float = 0.02
-) -> npt.NDArray[np.int64]:
-    """Indices (sorted) of at most ``budget`` points: one per voxel, the voxel grown until they fit.
+MORTON_BITS = 21  # per axis: 3 x 21 bits fit an unsigned 64-bit code
 
-    Deterministic. Falls back to an even stride when the voxels alone do not get under the budget.
+
+def voxel_downsample(
+    points: npt.NDArray[np.floating], budget: int, *, start_voxel_m: float = 0.01
+) -> npt.NDArray[np.int64]:
+    """Indices (sorted) of at most ``budget`` points: one per voxel, evenly thinned. Deterministic.
+
+    One sort does it: the points are ordered by the Morton code of their ``start_voxel_m`` cell, so
+    the cells of every coarser power-of-two grid are runs of that order. The finest grid whose
+    cells exceed the budget keeps one point per cell, then every k-th cell along the Morton curve
+    (which is local in space), so the result is close to the budget with an even density.
     """
     if budget < 1:
         raise ValueError(f"point budget must be >= 1, got {budget}")
@@ -73,19 +79,32 @@ def voxel_downsample(
         return np.arange(n, dtype=np.int64)
     pts = np.asarray(points, dtype=np.float64)
     lo = pts.min(axis=0)
-    voxel = start_voxel_m
-    keep = np.arange(n, dtype=np.int64)
-    for _ in range(8):
-        cells = np.floor((pts - lo) / voxel).astype(np.int64)
-        span = cells.max(axis=0) + 1
-        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
-        _, first = np.unique(keys, return_index=True)
-        keep = np.sort(first).astype(np.int64)
-        if len(keep) <= budget:
-            return keep
-        voxel *= max(1.1, math.sqrt(len(keep) / budget) * 1.05)
-    stride = math.ceil(len(keep) / budget)
-    return keep[::stride]
+    extent = float(np.max(pts.max(axis=0) - lo))
+    voxel = max(start_voxel_m, extent / (2**MORTON_BITS - 1))
+    cells = np.minimum(np.floor((pts - lo) / voxel), 2**MORTON_BITS - 1).astype(np.uint64)
+    codes = _spread(cells[:, 0]) | (_spread(cells[:, 1]) << 1) | (_spread(cells[:, 2]) << 2)
+    order = np.argsort(codes, kind="stable")
+    ordered = codes[order]
+    finer = None
+    for level in range(MORTON_BITS + 1):
+        prefix = ordered >> np.uint64(3 * level)
+        starts = np.flatnonzero(np.concatenate([[True], prefix[1:] != prefix[:-1]]))
+        if len(starts) <= budget:
+            break
+        finer = starts
+    if finer is None:  # the finest cells fit already
+        return np.sort(order[starts]).astype(np.int64)
+    stride = math.ceil(len(finer) / budget)
+    return np.sort(order[finer[::stride]]).astype(np.int64)
+
+
+def _spread(v: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """The 21 low bits of each value, spread to every third bit (for Morton codes)."""
+    x = v & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):  # fmt: skip
+        x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+    return x
 
 
 def box_segments(boxes: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
