@@ -241,6 +241,11 @@ def test_review_in_the_browser(
         lambda: clusters(page, sid)[first]["status"] == "accepted", f"cluster {first} accepted"
     )
 
+    # Keys typed into an input are text, not shortcuts: "d" in Box x deletes nothing.
+    labelled(page, "Box x").press("d")
+    page.wait_for_timeout(1500)
+    assert clusters(page, sid)[first]["status"] == "accepted"
+
     # The Delete button, on a cluster picked in the dropdown.
     victim = next(i for i in proposed if i != first)
     labelled(page, "Cluster").click()
