@@ -226,6 +226,9 @@ async def review_socket(websocket: WebSocket, sequence_id: int, hub: ReviewHubDe
             max_size=None,  # whole point clouds come in one message
             compression=None,
             open_timeout=UPSTREAM_TIMEOUT_S,
+            # A loopback hop that lives as long as the browser's socket (which uvicorn keeps alive
+            # with pings): no keepalive of its own to time out while viser's loop is busy.
+            ping_interval=None,
         )
     except (OSError, TimeoutError, websockets.InvalidHandshake) as exc:
         log.warning("review viewer of sequence %s unreachable: %s", sequence_id, exc)
