@@ -114,6 +114,8 @@ class FakeHub:
             raise NotFound("sequence 404 not found")
         if sequence_id == 409:
             raise Conflict("sequence 409 has not been clustered yet")
+        if sequence_id == 500:
+            raise RuntimeError("boom")
         return self.port
 
     def issue_ticket(self, sequence_id: int, *, user_id: int) -> str:
@@ -262,6 +264,7 @@ def test_websocket_errors_close_with_readable_codes(
     cases = [
         ("/sequences/404/review", {}, 4404),
         ("/sequences/409/review", {}, 4409),
+        ("/sequences/500/review", {}, 1011),
         ("/sequences/3/review", {"Origin": "http://evil.example"}, 1008),
     ]
     for path, extra, code in cases:

@@ -218,6 +218,10 @@ async def review_socket(websocket: WebSocket, sequence_id: int, hub: ReviewHubDe
     except DomainError as exc:
         await _refuse(websocket, subprotocol, _close_code_for(exc), exc.detail)
         return
+    except Exception:
+        log.exception("review viewer of sequence %s could not be started", sequence_id)
+        await _refuse(websocket, subprotocol, CLOSE_UPSTREAM_DOWN, "review viewer failed to start")
+        return
     try:
         upstream = await websockets.connect(
             f"ws://127.0.0.1:{port}",
