@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -15,6 +16,7 @@ import pytest
 from sqlalchemy import text
 
 from app.db.engine import make_engine
+from pipeline.mapping.refine import RefineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -206,6 +208,20 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
         assert result.returncode == 0, (args, result.stderr)
         assert expected in result.stdout, (args, result.stdout)
     assert (tmp_path / "kitti" / "ImageSets" / "train.txt").read_text().count("\n") == 20
+    trajectory = data / "sequences" / "1" / "trajectory"
+    poses_before = (trajectory / "poses.npy").read_bytes()
+    assert not (trajectory / "poses_refined.npy").exists()
+    refined = run_cli(data, "fuse", "w", "--max-range-m", "6", "--refine-poses")
+    assert refined.returncode == 0, refined.stderr
+    assert (trajectory / "poses_refined.npy").is_file()
+    assert (trajectory / "poses.npy").read_bytes() == poses_before
+    with make_engine(f"sqlite:///{data / 'arborist.db'}").connect() as conn:
+        params = conn.execute(text("SELECT map_params FROM sequence")).scalar_one()
+    recorded = json.loads(params) if isinstance(params, str) else params
+    assert recorded["refine_poses"] is True and recorded["refined"] is True
+    assert recorded["refine"]["voxel_m"] == RefineConfig().voxel_m
+    bad = run_cli(data, "fuse", "w", "--voxel-m", "0")
+    assert bad.returncode == 2 and "voxel_m" in bad.stderr
     missing = run_cli(data, "labels", "nope")
     assert missing.returncode == 1
     assert "no sequence named 'nope'" in missing.stderr

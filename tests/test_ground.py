@@ -195,3 +195,53 @@ def test_ransac_on_a_big_cloud_matches_a_plain_reimplementation() -> None:
         offset = -normal @ mid
     np.testing.assert_allclose(plane.normal, normal, atol=1e-12)
     np.testing.assert_array_equal(plane.ground, np.abs(points @ normal + offset) <= 0.5)
+
+
+def test_terrain_recovers_a_known_height_field_and_the_threshold_boundary() -> None:
+    # Ground z = 0.1 x + 0.3 sin(y / 2) on a dense 10 cm grid: the model must follow it.
+    xy = np.mgrid[-8:8:0.1, -8:8:0.1].reshape(2, -1).T
+    ground = np.column_stack([xy, 0.1 * xy[:, 0] + 0.3 * np.sin(xy[:, 1] / 2)])
+    probe_xy = np.array([[-4.0, 1.0], [0.0, -3.0], [5.0, 4.0]])
+    truth = 0.1 * probe_xy[:, 0] + 0.3 * np.sin(probe_xy[:, 1] / 2)
+    cfg = TerrainConfig(low_percentile=0.0, smooth_cells=1)
+    # Probes 1 cm below and above the 0.15 m threshold over the true surface.
+    below = np.column_stack([probe_xy, truth + 0.14])
+    above = np.column_stack([probe_xy, truth + 0.16])
+    model = terrain_ground(np.vstack([ground, below, above]), cfg)
+    np.testing.assert_allclose(model.height_at(probe_xy), truth, atol=0.01)
+    n = len(ground)
+    assert model.ground[:n].all()
+    assert model.ground[n : n + 3].all() and not model.ground[n + 3 :].any()
+    np.testing.assert_allclose(model.height_above(above), [0.16] * 3, atol=0.01)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"cell_m": 0.0}, "cell_m"),
+        ({"cell_m": float("inf")}, "cell_m"),
+        ({"height_m": -0.1}, "height_m"),
+        ({"height_m": "0.1"}, "height_m"),
+        ({"low_percentile": 50.5}, "low_percentile"),
+        ({"low_percentile": float("nan")}, "low_percentile"),
+        ({"min_points_per_cell": 0}, "min_points_per_cell"),
+        ({"min_points_per_cell": 2.5}, "min_points_per_cell"),
+        ({"refine_steps": -1}, "refine_steps"),
+        ({"smooth_cells": True}, "smooth_cells"),
+    ],
+)
+def test_terrain_config_rejects_bad_values(changes: dict[str, object], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        TerrainConfig(**changes)  # type: ignore[arg-type]
+
+
+def test_terrain_refuses_a_grid_spanning_kilometres() -> None:
+    rng = np.random.default_rng(4)
+    points = np.vstack([_ground(20000, rng), [[10_000.0, 10_000.0, 0.0]]])
+    with pytest.raises(ValueError, match="remove far outliers"):
+        terrain_ground(points)
+    assert terrain_ground(points[:-1]).ground.mean() > 0.97
+    with pytest.raises(ValueError, match="finite"):
+        terrain_ground(np.array([[0.0, 0.0, np.nan]] * 30))
+    with pytest.raises(ValueError, match="shape"):
+        terrain_ground(np.zeros((30, 2)))

@@ -259,7 +259,7 @@ def test_drift_grows_like_a_random_walk_and_is_seeded():
     t = np.arange(2000) / 60.0
     poses = np.tile(np.eye(4), (2000, 1, 1))
     poses[:, 0, 3] = t
-    cfg = DriftConfig(jitter_m=0.0)
+    cfg = DriftConfig(jitter_m=0.0, heading="about_start")
     est = drifted_poses(t, poses, cfg, np.random.default_rng(0))
     again = drifted_poses(t, poses, cfg, np.random.default_rng(0))
     assert np.array_equal(est, again)
@@ -273,3 +273,46 @@ def test_drift_grows_like_a_random_walk_and_is_seeded():
         cfg.translation_walk_m_per_sqrt_s * math.sqrt(t[-1]), t[-1] * yaw_sigma
     )  # lateral error: walk + heading lever arm
     assert np.std(finals) == pytest.approx(expected, rel=0.25)
+
+
+def test_translation_drift_is_smooth_but_spreads_like_the_walk():
+    t = np.arange(4000) / 60.0
+    poses = np.tile(np.eye(4), (4000, 1, 1))
+    cfg = DriftConfig(jitter_m=0.0, yaw_walk_deg_per_sqrt_s=0.0)
+    runs = np.array([drifted_poses(t, poses, cfg, np.random.default_rng(s))[:, 0, 3]
+                     for s in range(200)])  # fmt: skip
+    walk = cfg.translation_walk_m_per_sqrt_s
+    tau = cfg.translation_correlation_s
+    # Long run: the spread of a random walk (less the correlation time), T = 66.7 s.
+    expected = walk * math.sqrt(t[-1] - tau * (1.0 - math.exp(-t[-1] / tau)))
+    assert np.std(runs[:, -1]) == pytest.approx(expected, rel=0.2)
+    # Frame to frame: steps of velocity * dt, far below the random walk's walk * sqrt(dt).
+    steps = np.diff(runs, axis=1)
+    assert np.std(steps) == pytest.approx(walk / math.sqrt(2.0 * tau) / 60.0, rel=0.2)
+    assert np.std(steps) < 0.05 * walk * math.sqrt(1.0 / 60.0)
+    rough = DriftConfig(jitter_m=0.0, yaw_walk_deg_per_sqrt_s=0.0, translation_correlation_s=0.0)
+    plain = np.diff(drifted_poses(t, poses, rough, np.random.default_rng(0))[:, 0, 3])
+    assert np.std(plain) == pytest.approx(walk * math.sqrt(1.0 / 60.0), rel=0.1)
+
+
+def test_heading_drift_misdirects_each_step_not_the_past():
+    t = np.arange(2000) / 60.0
+    poses = np.tile(np.eye(4), (2000, 1, 1))
+    poses[:, 0, 3] = t  # 1 m/s along +x
+    cfg = DriftConfig(
+        jitter_m=0.0, translation_walk_m_per_sqrt_s=0.0, vertical_walk_m_per_sqrt_s=0.0
+    )
+    assert cfg.heading == "increments"
+    est = drifted_poses(t, poses, cfg, np.random.default_rng(0))
+    yaw = np.arctan2(est[:, 1, 0], est[:, 0, 0])
+    # Each estimated step is the true step (1/60 m along x) turned by that frame's heading error:
+    # far into the walk, consecutive frames still move by one step, never by a lever arm.
+    steps = np.diff(est[:, :3, 3], axis=0)
+    turned = np.column_stack([np.cos(yaw[1:]), np.sin(yaw[1:]), np.zeros(len(yaw) - 1)]) / 60.0
+    np.testing.assert_allclose(steps, turned, atol=1e-12)
+    # The lateral error is the integrated heading error: std = s T^1.5 / sqrt(3).
+    finals = [drifted_poses(t, poses, cfg, np.random.default_rng(s))[-1, 1, 3] for s in range(200)]
+    s_rad = math.radians(cfg.yaw_walk_deg_per_sqrt_s)
+    assert np.std(finals) == pytest.approx(s_rad * t[-1] ** 1.5 / math.sqrt(3), rel=0.25)
+    with pytest.raises(ValueError, match="heading"):
+        DriftConfig(heading="sideways")  # type: ignore[arg-type]

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import typer
 from sqlmodel import Session
@@ -14,6 +14,7 @@ from tqdm import tqdm
 from app.cli.common import fail, open_runtime
 from app.db.engine import session_scope
 from app.jobs.executors import make_executor
+from app.models import Sequence
 from app.runtime import Runtime
 from app.services import clustering as clustering_service
 from app.services import detection as detection_service
@@ -24,8 +25,10 @@ from app.services import review as review_service
 from app.services import sequences as sequence_service
 from app.services.errors import DomainError
 from app.services.storage import ProgressCallback
+from pipeline.executor import Executor
 
 Name = Annotated[str, typer.Argument(help="Sequence name.")]
+T = TypeVar("T")
 
 
 @contextmanager
@@ -55,37 +58,73 @@ def _bar(desc: str) -> Iterator[ProgressCallback]:
         bar.close()
 
 
+@contextmanager
+def _stage(desc: str) -> Iterator[tuple[Runtime, Session, Executor, ProgressCallback]]:
+    """A stage run from the command line: runtime, session, the settings' executor (closed
+    afterwards) and a progress bar labelled ``desc``."""
+    with _session() as (runtime, session), _bar(desc) as progress:
+        executor = make_executor(runtime.settings)
+        try:
+            yield runtime, session, executor, progress
+        finally:
+            executor.close()
+
+
+def _run_on_sequence(
+    desc: str, name: str, service: Callable[..., T], params: object
+) -> tuple[Sequence, T]:
+    """Run ``service`` (a stage service taking ``session, data_dir, sequence_id, params,
+    actor_id, executor, on_progress``) on the sequence called ``name`` within :func:`_stage`."""
+    with _stage(desc) as (runtime, session, executor, progress):
+        sequence = sequence_service.get_sequence_by_name(session, name=name)
+        result = service(
+            session,
+            data_dir=runtime.settings.data_dir,
+            sequence_id=sequence.id or 0,
+            params=params,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+        )
+    return sequence, result
+
+
+_FUSE_DEFAULTS = mapping_service.FuseParams()
+
+
 def fuse(
     name: Name,
-    voxel_m: Annotated[float, typer.Option(help="Voxel edge, metres.")] = 0.02,
-    max_range_m: Annotated[float, typer.Option(help="Horizontal range limit per frame, m.")] = 10.0,
-    min_observations: Annotated[int, typer.Option(help="Drop voxels seen fewer times.")] = 2,
+    voxel_m: Annotated[float, typer.Option(help="Voxel edge, metres.")] = _FUSE_DEFAULTS.voxel_m,
+    max_range_m: Annotated[
+        float, typer.Option(help="Horizontal range limit per frame, m.")
+    ] = _FUSE_DEFAULTS.max_range_m,
+    min_observations: Annotated[
+        int, typer.Option(help="Drop voxels seen fewer times.")
+    ] = _FUSE_DEFAULTS.min_observations,
     provided: Annotated[
         bool, typer.Option("--provided", help="Use the recording's map.ply instead of fusing.")
     ] = False,
+    refine_poses: Annotated[
+        bool,
+        typer.Option(
+            "--refine-poses",
+            help="Refine drifted poses by ICP against the map before fusing (default "
+            "RefineConfig; the refined poses are stored beside the original ones).",
+        ),
+    ] = False,
 ) -> None:
     """Build the global map of a sequence from its posed frames."""
-    params = mapping_service.FuseParams(
-        voxel_m=voxel_m,
-        max_range_m=max_range_m,
-        min_observations=min_observations,
-        use_provided_map=provided,
-    )
-    with _session() as (runtime, session), _bar(f"fuse {name}") as progress:
-        executor = make_executor(runtime.settings)
-        try:
-            sequence = sequence_service.get_sequence_by_name(session, name=name)
-            sequence = mapping_service.fuse_sequence(
-                session,
-                data_dir=runtime.settings.data_dir,
-                sequence_id=sequence.id or 0,
-                params=params,
-                actor_id=None,
-                executor=executor,
-                on_progress=progress,
-            )
-        finally:
-            executor.close()
+    try:
+        params = mapping_service.FuseParams(
+            voxel_m=voxel_m,
+            max_range_m=max_range_m,
+            min_observations=min_observations,
+            use_provided_map=provided,
+            refine_poses=refine_poses,
+        )
+    except ValueError as exc:
+        fail(str(exc), code=2)
+    _, sequence = _run_on_sequence(f"fuse {name}", name, mapping_service.fuse_sequence, params)
     typer.echo(f"map of {name}: {sequence.map_point_count} points")
 
 
@@ -159,21 +198,9 @@ def labels(
         min_points_inside=min_points_inside,
         require_review_complete=require_review,
     )
-    with _session() as (runtime, session), _bar(f"labels {name}") as progress:
-        executor = make_executor(runtime.settings)
-        try:
-            sequence = sequence_service.get_sequence_by_name(session, name=name)
-            label_set = labeling_service.generate_labels(
-                session,
-                data_dir=runtime.settings.data_dir,
-                sequence_id=sequence.id or 0,
-                params=params,
-                actor_id=None,
-                executor=executor,
-                on_progress=progress,
-            )
-        finally:
-            executor.close()
+    _, label_set = _run_on_sequence(
+        f"labels {name}", name, labeling_service.generate_labels, params
+    )
     typer.echo(
         f"labels of {name}: {label_set.box_count} boxes in {label_set.labeled_frame_count} of "
         f"{label_set.frame_count} frames"
@@ -187,21 +214,9 @@ def sparsify(
 ) -> None:
     """Sparsify every frame to pseudo-lidar scan lines (-35..+35 degrees)."""
     params = labeling_service.SparsifyParams(n_lines=lines, n_azimuth_bins=azimuth_bins)
-    with _session() as (runtime, session), _bar(f"sparsify {name}") as progress:
-        executor = make_executor(runtime.settings)
-        try:
-            sequence = sequence_service.get_sequence_by_name(session, name=name)
-            total = labeling_service.sparsify_sequence(
-                session,
-                data_dir=runtime.settings.data_dir,
-                sequence_id=sequence.id or 0,
-                params=params,
-                actor_id=None,
-                executor=executor,
-                on_progress=progress,
-            )
-        finally:
-            executor.close()
+    sequence, total = _run_on_sequence(
+        f"sparsify {name}", name, labeling_service.sparsify_sequence, params
+    )
     typer.echo(f"sparsified {name}: {total} points in {sequence.frame_count} frames")
 
 
@@ -227,19 +242,15 @@ def export(
         )
     except ValueError as exc:
         fail(str(exc), code=2)
-    with _session() as (runtime, session), _bar("export") as progress:
-        executor = make_executor(runtime.settings)
-        try:
-            dataset = export_service.export_dataset(
-                session,
-                data_dir=runtime.settings.data_dir,
-                params=params,
-                actor_id=None,
-                executor=executor,
-                on_progress=progress,
-            )
-        finally:
-            executor.close()
+    with _stage("export") as (runtime, session, executor, progress):
+        dataset = export_service.export_dataset(
+            session,
+            data_dir=runtime.settings.data_dir,
+            params=params,
+            actor_id=None,
+            executor=executor,
+            on_progress=progress,
+        )
     typer.echo(
         f"exported {dataset.name}: {dataset.frame_count} frames, {dataset.label_count} labels "
         f"to {out}"
@@ -252,19 +263,7 @@ def baseline(
 ) -> None:
     """Run the paper's single-frame DBSCAN baseline over every frame."""
     params = detection_service.BaselineParams(min_cluster_points=min_cluster_points)
-    with _session() as (runtime, session), _bar(f"baseline {name}") as progress:
-        executor = make_executor(runtime.settings)
-        try:
-            sequence = sequence_service.get_sequence_by_name(session, name=name)
-            count = detection_service.run_baseline(
-                session,
-                data_dir=runtime.settings.data_dir,
-                sequence_id=sequence.id or 0,
-                params=params,
-                actor_id=None,
-                executor=executor,
-                on_progress=progress,
-            )
-        finally:
-            executor.close()
+    sequence, count = _run_on_sequence(
+        f"baseline {name}", name, detection_service.run_baseline, params
+    )
     typer.echo(f"baseline on {name}: {count} detections in {sequence.frame_count} frames")

@@ -16,11 +16,47 @@ from app.services.sequences import get_sequence
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
 from pipeline.io.frames import StoredFrames
-from pipeline.io.layout import MAP_COLORS_KEY, MAP_POINTS_KEY, POSES_KEY
+from pipeline.io.layout import MAP_COLORS_KEY, MAP_POINTS_KEY, POSES_KEY, POSES_REFINED_KEY
 from pipeline.io.pointfiles import read_map_ply
 from pipeline.mapping.fusion import FusionConfig, fuse_frames
+from pipeline.mapping.refine import RefineConfig, refine_poses
 
 MAP_FILES = ("map.ply", "map.obj")
+
+
+_REFINE = RefineConfig()
+
+
+class RefineParams(BaseModel):
+    """Typed parameters of the pose refinement of ``map.fuse`` (``refine_poses``).
+
+    Each field is the :class:`~pipeline.mapping.refine.RefineConfig` field of the same name, with
+    its default; the remaining ``RefineConfig`` fields keep their defaults.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    voxel_m: float = Field(default=_REFINE.voxel_m, gt=0, le=1.0, description="metres")
+    max_correspondence_m: float = Field(
+        default=_REFINE.max_correspondence_m, gt=0, le=2.0, description="metres"
+    )
+    iterations: int = Field(default=_REFINE.iterations, ge=1, le=1000)
+    max_range_m: float = Field(default=_REFINE.max_range_m, gt=0, le=100.0, description="metres")
+    local_map_radius_m: float = Field(
+        default=_REFINE.local_map_radius_m, gt=0, le=200.0, description="metres"
+    )
+    min_fitness: float = Field(default=_REFINE.min_fitness, ge=0, le=1)
+    max_update_m: float = Field(default=_REFINE.max_update_m, gt=0, description="metres")
+    max_update_deg: float = Field(default=_REFINE.max_update_deg, gt=0, le=180.0)
+    correction_gain: float = Field(default=_REFINE.correction_gain, gt=0, le=1)
+
+    def config(self) -> RefineConfig:
+        """The :class:`RefineConfig`; raises :class:`InvalidInput` for inconsistent values
+        (e.g. ``local_map_radius_m`` not above ``max_range_m``)."""
+        try:
+            return RefineConfig(**self.model_dump())
+        except ValueError as exc:
+            raise InvalidInput(f"refine: {exc}") from exc
 
 
 class FuseParams(BaseModel):
@@ -28,14 +64,37 @@ class FuseParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    voxel_m: float = Field(default=0.02, gt=0, le=1.0)
-    max_range_m: float = Field(default=10.0, gt=0, le=100.0)
+    voxel_m: float = Field(default=0.015, gt=0, le=1.0)
+    max_range_m: float = Field(default=6.0, gt=0, le=100.0)
     min_range_m: float = Field(default=0.3, ge=0)
     min_observations: int = Field(default=2, ge=1)
     weighting: str = Field(default="inverse_variance", pattern="^(uniform|inverse_variance)$")
     use_provided_map: bool = Field(
         default=False, description="Take map.ply (or the paper code's map.obj) from the source."
     )
+    refine_poses: bool = Field(
+        default=False,
+        description="Refine the stored poses by ICP against a running map before fusing "
+        "(stored as trajectory/poses_refined; see pipeline.mapping.refine).",
+    )
+    refine: RefineParams = Field(
+        default_factory=RefineParams, description="Parameters of the refinement (refine_poses)."
+    )
+
+
+def fusion_config(params: FuseParams) -> FusionConfig:
+    """The :class:`FusionConfig` that :func:`fuse_sequence` fuses with; raises
+    :class:`InvalidInput` for values ``FusionConfig`` rejects."""
+    try:
+        return FusionConfig(
+            voxel_m=params.voxel_m,
+            max_range_m=params.max_range_m,
+            min_range_m=params.min_range_m,
+            min_observations=params.min_observations,
+            weighting=params.weighting,  # type: ignore[arg-type]
+        )
+    except ValueError as exc:
+        raise InvalidInput(str(exc)) from exc
 
 
 def fuse_sequence(
@@ -48,34 +107,53 @@ def fuse_sequence(
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
 ) -> Sequence:
-    """Write ``map/points`` (and colours) for the sequence and record the parameters. Commits."""
+    """Write ``map/points`` (and colours) for the sequence and record the parameters. Commits.
+
+    With ``params.refine_poses`` the stored poses are first refined
+    (:func:`~pipeline.mapping.refine.refine_poses` with ``params.refine``), written as
+    ``trajectory/poses_refined`` (``trajectory/poses`` stays as it was) and used for the fusion;
+    ``map_params`` then records ``"refined": true``, the mean ICP fitness and the rejected frames
+    besides the parameters. Without it a stale ``trajectory/poses_refined`` is deleted.
+    """
     sequence = get_sequence(session, sequence_id=sequence_id)
+    if params.refine_poses and params.use_provided_map:
+        raise InvalidInput("refine_poses needs the frames; it cannot be used with use_provided_map")
     store = sequence_store(data_dir, sequence)
+    refined_poses: np.ndarray | None = None
     with storage_errors():
         if params.use_provided_map:
             points, colors = _provided_map(Path(sequence.source))
             used: dict[str, Any] = {"source": "provided"}
         else:
-            try:
-                config = FusionConfig(
-                    voxel_m=params.voxel_m,
-                    max_range_m=params.max_range_m,
-                    min_range_m=params.min_range_m,
-                    min_observations=params.min_observations,
-                    weighting=params.weighting,  # type: ignore[arg-type]
-                )
-            except ValueError as exc:
-                raise InvalidInput(str(exc)) from exc
+            config = fusion_config(params)
+            refine_config = params.refine.config() if params.refine_poses else None
             poses = np.asarray(store.read(POSES_KEY))
+            frames = StoredFrames(str(store.root))
+            refined: dict[str, Any] = {}
+            fuse_progress = on_progress
+            if refine_config is not None:
+                # One monotonic count over both passes: refinement frames, then fusion frames.
+                refine_progress, fuse_progress = _two_pass_progress(on_progress)
+                try:
+                    result = refine_poses(frames, poses, refine_config, on_progress=refine_progress)
+                except ValueError as exc:
+                    raise InvalidInput(f"pose refinement: {exc}") from exc
+                poses = result.poses
+                refined_poses = poses
+                refined = {
+                    "refined": True,
+                    "refine_mean_fitness": result.mean_fitness,
+                    "refine_rejected_frames": int(result.rejected.sum()),
+                }
             fused = fuse_frames(
-                StoredFrames(str(store.root)),
+                frames,
                 poses,
                 config=config,
                 executor=executor,
-                on_progress=on_progress,
+                on_progress=fuse_progress,
             )
             points, colors = fused.points, fused.colors
-            used = {"source": "fused", "frames_used": fused.frames_used}
+            used = {"source": "fused", "frames_used": fused.frames_used, **refined}
         if len(points) < 3:
             raise InvalidInput(
                 f"the map of {sequence.name!r} has {len(points)} points; check the range limits"
@@ -85,6 +163,11 @@ def fuse_sequence(
             store.write(MAP_COLORS_KEY, np.ascontiguousarray(colors, dtype=np.uint8))
         else:
             store.delete(MAP_COLORS_KEY, missing_ok=True)
+        # Written only once the map is: a failed fusion leaves the earlier map and poses as they were.
+        if refined_poses is not None:
+            store.write(POSES_REFINED_KEY, np.ascontiguousarray(refined_poses, dtype=np.float64))
+        else:
+            store.delete(POSES_REFINED_KEY, missing_ok=True)
     before = {"map_point_count": sequence.map_point_count, "map_params": sequence.map_params}
     sequence.map_point_count = len(points)
     sequence.map_params = {**params.model_dump(), **used, "sha256": info.sha256}
@@ -102,6 +185,23 @@ def fuse_sequence(
     session.commit()
     session.refresh(sequence)
     return sequence
+
+
+def _two_pass_progress(
+    on_progress: ProgressCallback | None,
+) -> tuple[ProgressCallback | None, ProgressCallback | None]:
+    """Callbacks of a first and a second pass over the same frames, reported as one count."""
+    if on_progress is None:
+        return None, None
+    report = on_progress
+
+    def first(done: int, total: int) -> None:
+        report(done, 2 * total)
+
+    def second(done: int, total: int) -> None:
+        report(total + done, 2 * total)
+
+    return first, second
 
 
 def _provided_map(source: Path) -> tuple[np.ndarray, np.ndarray | None]:

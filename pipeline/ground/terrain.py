@@ -15,6 +15,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
+MAX_CELLS = 25_000_000  # 5 km x 5 km of 1 m cells: 200 MB of float64 heights
+
 
 @dataclass(frozen=True)
 class TerrainConfig:
@@ -25,16 +27,18 @@ class TerrainConfig:
     cell_m : float, default=1.0
         Grid cell edge, metres.
     low_percentile : float, default=5.0
-        A cell's ground height is this percentile of its points' z (robust to stray low points).
+        A cell's ground height is this percentile of its points' z (robust to stray low points),
+        percent, in [0, 50].
     min_points_per_cell : int, default=20
-        Cells with fewer points take their height from neighbours.
+        Cells with fewer points take their height from the nearest cell that has enough, >= 1.
     smooth_cells : int, default=3
         Median filter size over the height grid, cells (odd; 1 disables), removes cells whose lowest
         points are a fallen log or a bush.
     height_m : float, default=0.15
-        Points less than this above the ground model are ground.
+        Points less than this above the ground model are ground (also every point below it),
+        metres.
     refine_steps : int, default=2
-        Passes that re-estimate each cell from the residuals to the interpolated surface.
+        Passes that re-estimate each cell from the residuals to the interpolated surface, >= 0.
     """
 
     cell_m: float = 1.0
@@ -45,6 +49,14 @@ class TerrainConfig:
     refine_steps: int = 2
 
     def __post_init__(self) -> None:
+        for name in ("cell_m", "height_m", "low_percentile"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+        for name in ("min_points_per_cell", "smooth_cells", "refine_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
         for name in ("cell_m", "height_m"):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
@@ -85,8 +97,20 @@ def terrain_ground(points: npt.ArrayLike, config: TerrainConfig | None = None) -
     Parameters
     ----------
     points : array-like of shape (N, 3)
-        Finite points, metres.
+        Finite points, metres (z up).
     config : TerrainConfig, optional
+
+    Returns
+    -------
+    GroundModel
+        The height grid and ``ground``, a bool mask of shape (N,).
+
+    Raises
+    ------
+    ValueError
+        Points of the wrong shape or not finite; a grid of more than ``MAX_CELLS`` cells (an
+        extent far beyond a plot, e.g. a stray point kilometres away); no cell with
+        ``min_points_per_cell`` points.
     """
     cfg = config or TerrainConfig()
     pts = np.asarray(points, dtype=np.float64)
@@ -97,6 +121,12 @@ def terrain_ground(points: npt.ArrayLike, config: TerrainConfig | None = None) -
     origin = pts[:, :2].min(axis=0)
     ij = np.floor((pts[:, :2] - origin) / cfg.cell_m).astype(np.int64)
     shape = tuple(int(v) + 1 for v in ij.max(axis=0))
+    if shape[0] * shape[1] > MAX_CELLS:
+        extent = pts[:, :2].max(axis=0) - origin
+        raise ValueError(
+            f"the points span {extent[0]:.0f} x {extent[1]:.0f} m: {shape[0] * shape[1]} cells of "
+            f"{cfg.cell_m} m, more than {MAX_CELLS}; remove far outliers or use larger cells"
+        )
     flat = ij[:, 0] * shape[1] + ij[:, 1]
     grid = _fill_holes(
         _cell_percentile(flat, pts[:, 2], cfg.low_percentile, shape, cfg.min_points_per_cell)

@@ -21,6 +21,8 @@ Layout::
                                      yaw (camera frame), score
         clustersets/<id>/labels.npy  int32 N, cluster label per map point (-1 = noise)
         trajectory/poses.npy         float64 N x 4 x 4, camera-to-world pose per frame
+        trajectory/poses_refined.npy float64 N x 4 x 4, the poses refined by ICP (map.fuse with
+                                     refine_poses; the map was fused with them)
         trajectory/timestamps.npy    float64 N, seconds
         ground_truth/                copies of a simulated sequence's trees.csv, poses_true.txt
         *.npy.meta.json              sidecar: size, sha256, shape, dtype
@@ -46,6 +48,7 @@ __all__ = [
     "MAP_POINTS_KEY",
     "MAX_FRAME_INDEX",
     "POSES_KEY",
+    "POSES_REFINED_KEY",
     "TIMESTAMPS_KEY",
     "check_frame",
     "clusterset_ground_key",
@@ -65,6 +68,7 @@ MAX_FRAME_INDEX = 999_999
 MAP_POINTS_KEY = "map/points"
 MAP_COLORS_KEY = "map/colors"
 POSES_KEY = "trajectory/poses"
+POSES_REFINED_KEY = "trajectory/poses_refined"
 TIMESTAMPS_KEY = "trajectory/timestamps"
 
 _PART_RE = re.compile(r"[A-Za-z0-9._-]{1,200}")
