@@ -4,9 +4,9 @@ Simulates a seeded walk through a small random plot (``--trees`` stems, 640 x 36
 stereo, every ``--stride``-th camera frame) whose ``poses.txt`` holds drifted poses
 (:class:`~pipeline.sim.DriftConfig`, its random-walk intensities and jitter times
 ``--drift-scale``), opens it as ingest does (:func:`~pipeline.ingest.open.open_source`), refines
-the drifted poses
-(:func:`~pipeline.mapping.refine.refine_poses`, default :class:`RefineConfig`) and fuses the frames
-with the app's default :class:`~app.services.mapping.FuseParams` three times: with (a) the true
+the drifted poses (:func:`~pipeline.mapping.refine.refine_poses`, default :class:`RefineConfig`
+but for ``--correction-gain``) and fuses the frames with the app's default
+:class:`~app.services.mapping.FuseParams` three times: with (a) the true
 poses (``ground_truth/poses_true.txt``), (b) the drifted poses and (c) the refined poses.
 
 * Sharpness: for the map points within 0.5 m of a true trunk axis and 0.5 to 3 m above its base,
@@ -132,8 +132,11 @@ def _frame(source: SequenceSource, index: int) -> tuple[npt.NDArray[np.float32],
     return source.load_frame(index).points, None
 
 
-def evaluate_folder(folder: Path, config: SimConfig, *, log: Any = None) -> dict[str, Any]:
-    """Refine and fuse ``folder`` (simulated from ``config``); the JSON summary."""
+def evaluate_folder(
+    folder: Path, config: SimConfig, *, refine: RefineConfig | None = None, log: Any = None
+) -> dict[str, Any]:
+    """Refine (``refine``, default ``RefineConfig()``) and fuse ``folder`` (simulated from
+    ``config``); the JSON summary."""
     say = log or (lambda _msg: None)
     seconds: dict[str, float] = {}
     source = open_source(folder)
@@ -145,7 +148,7 @@ def evaluate_folder(folder: Path, config: SimConfig, *, log: Any = None) -> dict
     load = partial(_frame, source)
 
     t0 = time.perf_counter()
-    refined = refine_poses(load, drifted, RefineConfig())
+    refined = refine_poses(load, drifted, refine or RefineConfig())
     seconds["refine"] = time.perf_counter() - t0
     say(f"refined {len(drifted)} frames: {int(refined.rejected.sum())} rejected, mean fitness "
         f"{refined.mean_fitness or float('nan'):.3f} ({seconds['refine']:.0f} s)")  # fmt: skip
@@ -185,7 +188,13 @@ def evaluate_folder(folder: Path, config: SimConfig, *, log: Any = None) -> dict
 
 
 def run(
-    config: SimConfig, work_dir: Path, *, keep: bool = False, workers: int = 1, log: Any = None
+    config: SimConfig,
+    work_dir: Path,
+    *,
+    refine: RefineConfig | None = None,
+    keep: bool = False,
+    workers: int = 1,
+    log: Any = None,
 ) -> dict[str, Any]:
     """Simulate ``config`` into a temporary folder under ``work_dir`` and evaluate it."""
     say = log or (lambda _msg: None)
@@ -196,7 +205,7 @@ def run(
         sim = generate_sequence(folder, config, overwrite=True, workers=workers)
         elapsed = time.perf_counter() - t0
         say(f"simulated {sim.n_frames} frames, {sim.n_trees} trees ({elapsed:.0f} s)")
-        summary = evaluate_folder(folder, config, log=say)
+        summary = evaluate_folder(folder, config, refine=refine, log=say)
         summary["seconds"] = {"simulate": round(elapsed, 1), **summary["seconds"]}
         return summary
     finally:
@@ -229,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="stereo disparity noise, px (default 0.3)")  # fmt: skip
     parser.add_argument("--flying-halfwidth", type=int, default=None,
                         help="flying-pixel half width, px; 0: none (default 2)")  # fmt: skip
+    parser.add_argument("--correction-gain", type=float, default=1.0,
+                        help="RefineConfig.correction_gain, (0, 1]")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="simulator threads")
     parser.add_argument("--work-dir", type=Path, default=Path(".bench-tmp"))
     parser.add_argument("--keep", action="store_true", help="keep the simulated folder")
@@ -239,7 +250,11 @@ def main(argv: list[str] | None = None) -> int:
         sigma_disparity_px=args.sigma_disparity, flying_halfwidth_px=args.flying_halfwidth,
     )  # fmt: skip
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    summary = run(config, args.work_dir, keep=args.keep, workers=args.workers, log=say)
+    refine = RefineConfig(correction_gain=args.correction_gain)
+    summary = run(
+        config, args.work_dir, refine=refine, keep=args.keep, workers=args.workers, log=say
+    )
+    summary["correction_gain"] = refine.correction_gain
     _print_table(summary)
     print(json.dumps(summary))
     return 0 if math.isfinite(summary["ate_refined_m"]) else 1
