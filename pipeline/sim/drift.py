@@ -44,9 +44,10 @@ class DriftConfig:
     Parameters
     ----------
     translation_walk_m_per_sqrt_s : float, default=0.02
-        Random-walk intensity of the horizontal position error, metres per sqrt(second).
+        Random-walk intensity of the horizontal position error, metres per sqrt(second): its
+        spread over times well beyond ``translation_correlation_s``.
     vertical_walk_m_per_sqrt_s : float, default=0.01
-        Random-walk intensity of the vertical position error, metres per sqrt(second).
+        The same for the vertical position error, metres per sqrt(second).
     yaw_walk_deg_per_sqrt_s : float, default=0.2
         Random-walk intensity of the heading error, degrees per sqrt(second).
     jitter_m : float, default=0.002
