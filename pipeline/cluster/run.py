@@ -1,9 +1,27 @@
 """The clustering stage of the paper: ground removal, DBSCAN, size threshold, per-cluster measures.
 
-Clusters of at least ``min_cluster_points`` are *proposed* trees (the paper's ``p_min`` = 2000).
+Clusters of at least ``min_cluster_points`` (the paper's ``p_min`` = 2000) are tree clusters.
 Smaller clusters of at least ``min_candidate_points`` are kept as *candidates* instead of thrown away,
 so that a reviewer can promote thin trunks (the paper's annotator had to add 12 missed thin trees by
 hand); anything smaller is noise.
+
+With ``trunks=True`` (the default) every tree cluster is also checked for a trunk
+(:mod:`pipeline.cluster.trunk`: a straight, nearly vertical run of circular slices from near the
+ground up over 1.5 m). This is where the paper's annotator removed its 5 false clusters by hand:
+
+* A cluster with a trunk becomes a *proposed* tree whose points are the trunk's (within the fitted
+  radius plus ``trunk.margin_m`` of the axis): attached low foliage, branches, a crown seen from far
+  and stray surface are cut off and become noise (-1), so that the labels' boxes (their size is the
+  tree's diameter) and the diameter are the trunk's. Its DBH and trunk centre come from the trunk
+  model at breast height. When the rest of the cluster (beyond ``trunk_clearance_m`` of the first
+  trunk) still holds ``min_cluster_points`` and a second trunk, that is a proposed tree too (two
+  trees linked by foliage or smear), up to ``max_trunks_per_cluster``. Clusters without a trunk
+  that stand on top of each other (overlapping x-y footprints: a trunk cut in two by foliage in
+  front of it) are searched once more together.
+* A cluster without a trunk -- a bush or a log (too low), a crown (no trunk under it), a foliage
+  blob -- becomes a *candidate* with all its points, for the reviewer.
+
+``trunks=False`` is the paper's rule: every cluster of ``min_cluster_points`` is proposed as is.
 """
 
 from __future__ import annotations
@@ -16,7 +34,9 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.cluster.dbscan import dbscan
-from pipeline.cluster.geometry import TreeGeometry, measure_clusters
+from pipeline.cluster.geometry import TreeGeometry, measure_cluster
+from pipeline.cluster.trunk import TrunkConfig, TrunkModel, fit_trunk, trunk_mask
+from pipeline.geometry.boxes import axis_aligned_from_points
 from pipeline.ground.ransac import GroundPlane, RansacConfig, ransac_ground
 from pipeline.ground.terrain import TerrainConfig, terrain_ground
 
@@ -43,6 +63,20 @@ class ClusterConfig:
         Smaller clusters down to this size are kept as candidates; below it, noise.
     breast_height_m : float, default=1.3
         Height of the diameter measurement above the ground.
+    trunks : bool, default=True
+        Check every cluster of ``min_cluster_points`` for a trunk (module docstring); False: the
+        paper's rule, every such cluster is proposed.
+    trunk : TrunkConfig
+        The trunk model's parameters.
+    max_trunks_per_cluster : int, default=3
+    trunk_clearance_m : float, default=0.15
+        After a trunk is found, the search for another one in the same cluster ignores the points
+        within the trunk's radius plus this distance of its axis, and a second trunk whose axis
+        (at breast height) is nearer than the two radii plus this distance is not a tree.
+    stack_margin_m : float, default=0.1
+        Clusters without a trunk whose x-y footprints, grown by this, overlap are searched
+        together once more (a trunk cut in two by foliage in front of it), when together they
+        hold ``min_cluster_points`` and one of them does on its own.
     """
 
     ground: GroundMethod = "ransac"
@@ -53,6 +87,11 @@ class ClusterConfig:
     min_cluster_points: int = 2000
     min_candidate_points: int = 100
     breast_height_m: float = 1.3
+    trunks: bool = True
+    trunk: TrunkConfig = field(default_factory=TrunkConfig)
+    max_trunks_per_cluster: int = 3
+    trunk_clearance_m: float = 0.15
+    stack_margin_m: float = 0.1
 
     def __post_init__(self) -> None:
         if self.ground not in ("ransac", "terrain"):
@@ -66,6 +105,10 @@ class ClusterConfig:
             raise ValueError(
                 f"need eps_m > 0 and min_samples >= 1, got {self.eps_m}, {self.min_samples}"
             )
+        if self.max_trunks_per_cluster < 1 or not self.trunk_clearance_m >= 0:
+            raise ValueError("need max_trunks_per_cluster >= 1 and trunk_clearance_m >= 0")
+        if not self.stack_margin_m >= 0:
+            raise ValueError(f"stack_margin_m must be >= 0, got {self.stack_margin_m}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,8 +156,106 @@ def remove_ground(
     return plane.ground, plane_height(plane)
 
 
+def _trunk_geometry(
+    pts: npt.NDArray[np.float64], model: TrunkModel, height: HeightFn, breast_height_m: float
+) -> TreeGeometry:
+    trunk_xy = model.centre_at(breast_height_m)
+    base_z = float(np.asarray(height(trunk_xy[None, :])).reshape(-1)[0])
+    return TreeGeometry(
+        box=axis_aligned_from_points(pts),
+        point_count=len(pts),
+        base_z_m=base_z,
+        height_m=float(pts[:, 2].max()) - base_z,
+        trunk_xy=trunk_xy,
+        dbh_m=2.0 * float(model.radius_at(breast_height_m)),
+        dbh_fit_rms_m=model.rms_m,
+        arc_deg=model.arc_deg,
+    )
+
+
+def _overlap(a: TrunkModel, b: TrunkModel, cfg: ClusterConfig) -> bool:
+    """True when two trunks at breast height are nearer than their radii plus
+    ``trunk_clearance_m``: one tree's trunk and a ghost of it (the fused surface a TSDF leaves
+    behind a thin trunk), not two trees."""
+    h = cfg.breast_height_m
+    gap = float(np.hypot(*(a.centre_at(h) - b.centre_at(h))))
+    return gap < float(a.radius_at(h)) + float(b.radius_at(h)) + cfg.trunk_clearance_m
+
+
+Found = dict[int, tuple[npt.NDArray[np.intp], list[tuple[TrunkModel, npt.NDArray[np.bool_]]]]]
+
+
+def _without_ghosts(found: Found, cfg: ClusterConfig) -> Found:
+    """Drop every trunk that overlaps (:func:`_overlap`) a better supported one -- more slices,
+    then more points -- in any cluster; a cluster left without trunks is trunkless."""
+    ranked = sorted(((-model.slices, -int(np.count_nonzero(mask)), i, k)
+                     for i, (_, trunks) in found.items()
+                     for k, (model, mask) in enumerate(trunks)))  # fmt: skip
+    kept: list[tuple[int, int]] = []
+    for _, _, i, k in ranked:
+        model = found[i][1][k][0]
+        if not any(_overlap(model, found[j][1][m][0], cfg) for j, m in kept):
+            kept.append((i, k))
+    out: Found = {}
+    for i, (members, trunks) in found.items():
+        mine = [trunks[k] for k in range(len(trunks)) if (i, k) in kept]
+        if mine:
+            out[i] = (members, mine)
+    return out
+
+
+def _trunks(
+    pts: npt.NDArray[np.float64], height: HeightFn, cfg: ClusterConfig
+) -> list[tuple[TrunkModel, npt.NDArray[np.bool_]]]:
+    """The trunks of one tree cluster and their point masks (module docstring)."""
+    h = pts[:, 2] - height(pts[:, :2])
+    free = np.ones(len(pts), dtype=bool)
+    found: list[tuple[TrunkModel, npt.NDArray[np.bool_]]] = []
+    while len(found) < cfg.max_trunks_per_cluster:
+        if found and np.count_nonzero(free) < cfg.min_cluster_points:
+            break
+        model = fit_trunk(pts[free], h[free], cfg.trunk)
+        if model is None or any(_overlap(model, other, cfg) for other, _ in found):
+            break
+        found.append((model, trunk_mask(pts, h, model, cfg.trunk.margin_m) & free))
+        free &= ~trunk_mask(pts, h, model, cfg.trunk_clearance_m)
+    return found
+
+
+def _stacks(
+    groups: list[npt.NDArray[np.intp]], pts: npt.NDArray[np.float64], cfg: ClusterConfig
+) -> list[list[int]]:
+    """Groups of trunkless clusters whose x-y footprints (grown by ``stack_margin_m``) overlap:
+    fragments of one tree cut apart by occlusion. Only groups of at least two clusters that hold
+    ``min_cluster_points`` together, one of them a tree cluster on its own, are returned."""
+    if len(groups) < 2:
+        return []
+    lo = np.array([pts[g, :2].min(axis=0) for g in groups]) - cfg.stack_margin_m
+    hi = np.array([pts[g, :2].max(axis=0) for g in groups]) + cfg.stack_margin_m
+    parent = list(range(len(groups)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    overlap = np.all((lo[:, None] <= hi[None]) & (lo[None] <= hi[:, None]), axis=2)
+    for i, j in zip(*np.nonzero(np.triu(overlap, k=1)), strict=True):
+        parent[root(int(i))] = root(int(j))
+    chains: dict[int, list[int]] = {}
+    for i in range(len(groups)):
+        chains.setdefault(root(i), []).append(i)
+    sizes = [len(g) for g in groups]
+    return [
+        c for c in chains.values()
+        if len(c) > 1 and sum(sizes[i] for i in c) >= cfg.min_cluster_points
+        and max(sizes[i] for i in c) >= cfg.min_cluster_points
+    ]  # fmt: skip
+
+
 def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> ClusteringResult:
-    """Remove the ground of a z-up map, cluster the rest, measure every kept cluster.
+    """Remove the ground of a z-up map, cluster the rest, find trunks, measure every kept cluster.
 
     Parameters
     ----------
@@ -134,21 +275,47 @@ def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> C
     if above.size == 0:
         return ClusteringResult(ground, labels, (), height)
     raw = dbscan(pts[above], eps_m=cfg.eps_m, min_samples=cfg.min_samples).labels
-    sizes = np.bincount(raw[raw >= 0]) if np.any(raw >= 0) else np.zeros(0, dtype=np.int64)
-    keep = np.flatnonzero(sizes >= cfg.min_candidate_points)
-    remap = np.full(len(sizes) + 1, -1, dtype=np.int32)  # index -1 -> last slot -> -1
-    remap[keep] = np.arange(len(keep), dtype=np.int32)
-    labels[above] = remap[raw]
-    measures = measure_clusters(
-        pts, labels, ground_height=height, breast_height_m=cfg.breast_height_m
-    )
-    clusters = tuple(
-        ClusterSummary(
-            label=int(label),
-            point_count=int(sizes[old]),
-            is_candidate=bool(sizes[old] < cfg.min_cluster_points),
-            geometry=measures[int(label)],
+    order = np.argsort(raw, kind="stable")
+    ids, starts, counts = np.unique(raw[order], return_index=True, return_counts=True)
+    groups = [above[order[start : start + count]]
+              for old, start, count in zip(ids, starts, counts, strict=True)
+              if old >= 0 and count >= cfg.min_candidate_points]  # fmt: skip
+    found: Found = {}
+    stacked: dict[int, list[int]] = {}
+    consumed: set[int] = set()
+    if cfg.trunks:
+        for i, members in enumerate(groups):
+            if len(members) >= cfg.min_cluster_points:
+                trunks = _trunks(pts[members], height, cfg)
+                if trunks:
+                    found[i] = (members, trunks)
+        trunkless = [i for i in range(len(groups)) if i not in found]
+        for chain in _stacks([groups[i] for i in trunkless], pts, cfg):
+            members = np.concatenate([groups[trunkless[c]] for c in chain])
+            trunks = _trunks(pts[members], height, cfg)
+            if trunks:
+                first, *rest = sorted(trunkless[c] for c in chain)
+                found[first] = (members, trunks)
+                stacked[first] = rest
+        found = _without_ghosts(found, cfg)
+        consumed = {i for first in found for i in stacked.get(first, [])}
+    clusters: list[ClusterSummary] = []
+    for i, members in enumerate(groups):
+        if i in consumed:
+            continue
+        if i in found:
+            union, trunks = found[i]
+            for model, mask in trunks:
+                label = len(clusters)
+                labels[union[mask]] = label
+                geometry = _trunk_geometry(pts[union[mask]], model, height, cfg.breast_height_m)
+                clusters.append(ClusterSummary(label, int(np.count_nonzero(mask)), False, geometry))
+            continue
+        label = len(clusters)
+        labels[members] = label
+        geometry = measure_cluster(
+            pts[members], ground_height=height, breast_height_m=cfg.breast_height_m
         )
-        for label, old in enumerate(keep)
-    )
-    return ClusteringResult(ground, labels, clusters, height)
+        candidate = len(members) < cfg.min_cluster_points or cfg.trunks
+        clusters.append(ClusterSummary(label, len(members), candidate, geometry))
+    return ClusteringResult(ground, labels, tuple(clusters), height)
