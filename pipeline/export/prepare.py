@@ -12,10 +12,12 @@ order as :func:`~pipeline.labels.label_sequence` with the same arguments) and th
 files (byte for byte). Unlike ``label_sequence``, a frame without any cluster in range is still
 read (for its sparse scan).
 
-Read-ahead. Each frame's task first asks the kernel (``posix_fadvise(WILLNEED)``, where the
-platform has it) to start reading the files of the frame :data:`PREFETCH_FRAMES` ahead, so that
-the disk works while the workers compute: a long sequence does not fit in the page cache, and its
-frames are read from disk once.
+Overlapping I/O with work. An executor task is a chunk of :data:`CHUNK_FRAMES` consecutive
+frames. Before each frame the kernel is asked (``posix_fadvise(WILLNEED)``, where the platform
+has it) to start reading the files of the frame :data:`PREFETCH_FRAMES` ahead, so that the disk
+reads while the worker computes (a long sequence does not fit in the page cache: its frames come
+from disk), and each sparse scan is written, with its fsyncs, by a thread of the task while the
+next frame is computed. Progress is reported per chunk, in frames.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,12 +38,20 @@ from pipeline.io.layout import frame_key
 from pipeline.labels import FrameLabel, LabelConfig, frame_labels
 from pipeline.sparsify import SparsifyConfig, sparsify
 
-__all__ = ["PREFETCH_FRAMES", "FramePrepared", "PinholeCamera", "label_and_sparsify"]
+__all__ = [
+    "CHUNK_FRAMES",
+    "PREFETCH_FRAMES",
+    "FramePrepared",
+    "PinholeCamera",
+    "label_and_sparsify",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
 #: How many frames ahead a frame's task asks the kernel to read (about 14 MB a 720p frame).
 PREFETCH_FRAMES = 4
+#: Consecutive frames per executor task (progress is reported per chunk, in frames).
+CHUNK_FRAMES = 8
 
 
 @dataclass(frozen=True)
@@ -63,15 +74,20 @@ class FramePrepared:
 
 
 @dataclass(frozen=True)
-class _FrameTask:
-    store_root: str
+class _Frame:
     index: int
     pose: FloatArray
     hulls: Mapping[int, FloatArray]  # only the clusters that can be in range of this frame
+    prefetch: int | None  # a later frame whose files to read ahead
+
+
+@dataclass(frozen=True)
+class _ChunkTask:
+    store_root: str
+    frames: tuple[_Frame, ...]
     label_config: LabelConfig
     sparsify_config: SparsifyConfig
     camera: PinholeCamera
-    prefetch: int | None = None  # a later frame whose files to read ahead
 
 
 def _read_ahead(store: ArrayStore, index: int) -> None:
@@ -92,19 +108,20 @@ def _read_ahead(store: ArrayStore, index: int) -> None:
             os.close(fd)
 
 
-def _prepare_frame(task: _FrameTask) -> FramePrepared:
-    """Read and verify frame ``task.index`` once; label it; write its sparse scan."""
-    store = ArrayStore(task.store_root)
-    if task.prefetch is not None:
-        _read_ahead(store, task.prefetch)
-    points = np.asarray(store.read(frame_key("frames", task.index, "points")))
-    colors_key = frame_key("frames", task.index, "colors")
+def _compute_frame(
+    store: ArrayStore, frame: _Frame, task: _ChunkTask
+) -> tuple[tuple[FrameLabel, ...], npt.NDArray[np.float32]]:
+    """Read and verify one frame once; its labels and its sparse scan."""
+    if frame.prefetch is not None:
+        _read_ahead(store, frame.prefetch)
+    points = np.asarray(store.read(frame_key("frames", frame.index, "points")))
+    colors_key = frame_key("frames", frame.index, "colors")
     colors = np.asarray(store.read(colors_key)) if store.exists(colors_key) else None
     cam = task.camera
     labels: tuple[FrameLabel, ...] = ()
-    if task.hulls:
+    if frame.hulls:
         labels = frame_labels(
-            task.hulls, task.pose, points, task.label_config,
+            frame.hulls, frame.pose, points, task.label_config,
             fx_px=cam.fx_px, fy_px=cam.fy_px, cx_px=cam.cx_px, cy_px=cam.cy_px,
         )  # fmt: skip
     sparse = sparsify(
@@ -112,8 +129,25 @@ def _prepare_frame(task: _FrameTask) -> FramePrepared:
         fx_px=cam.fx_px, image_width_px=cam.image_width_px,
         cx_px=cam.cx_px, cy_px=cam.cy_px, fy_px=cam.fy_px,
     )  # fmt: skip
-    store.write_frame(task.index, sparse, kind="sparse")
-    return FramePrepared(labels, len(sparse))
+    return labels, sparse
+
+
+def _prepare_chunk(task: _ChunkTask) -> tuple[FramePrepared, ...]:
+    """The frames of one chunk in order; each sparse scan is written (and fsynced) by a thread
+    while the next frame is computed. Waits for every write; the first error propagates."""
+    store = ArrayStore(task.store_root)
+    out: list[FramePrepared] = []
+    with ThreadPoolExecutor(1) as writer:
+        pending: Future[object] | None = None
+        for frame in task.frames:
+            labels, sparse = _compute_frame(store, frame, task)
+            if pending is not None:
+                pending.result()
+            pending = writer.submit(store.write_frame, frame.index, sparse, kind="sparse")
+            out.append(FramePrepared(labels, len(sparse)))
+        if pending is not None:
+            pending.result()
+    return tuple(out)
 
 
 def _check_camera(camera: PinholeCamera, labels: LabelConfig, scan: SparsifyConfig) -> None:
@@ -213,11 +247,22 @@ def label_and_sparsify(
         clean[int(cid)] = arr
     near = _in_range(clean, pose_arr, label_config.max_range_m)
     n = len(pose_arr)
-    ahead = [k + PREFETCH_FRAMES if k + PREFETCH_FRAMES < n else None for k in range(n)]
-    root = str(store_root)
-    tasks = [
-        _FrameTask(root, k, pose, near[k], label_config, sparsify_config, camera, ahead[k])
+    frames = [
+        _Frame(k, pose, near[k], k + PREFETCH_FRAMES if k + PREFETCH_FRAMES < n else None)
         for k, pose in enumerate(pose_arr)
     ]
+    root = str(store_root)
+    chunks = [
+        _ChunkTask(root, tuple(frames[i : i + CHUNK_FRAMES]), label_config, sparsify_config, camera)
+        for i in range(0, n, CHUNK_FRAMES)
+    ]
     runner = SerialExecutor() if executor is None else executor
-    return tuple(runner.map(_prepare_frame, tasks, on_progress=on_progress))
+    progress = None
+    if on_progress is not None:
+        report = on_progress
+
+        def progress(done: int, total: int) -> None:  # chunks done -> frames done
+            report(n if done == total else done * CHUNK_FRAMES, n)
+
+    done = runner.map(_prepare_chunk, chunks, on_progress=progress)
+    return tuple(frame for chunk in done for frame in chunk)
