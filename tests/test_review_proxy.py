@@ -1,18 +1,21 @@
 """The review view's authenticated reverse proxy (app/api/routes/review_view.py).
 
-The upstream is a stub websocket + HTTP server (recording the handshake) or a real ``viser.ViserServer``;
-the hub is a stand-in with the ``labeler.hub.ReviewHub`` interface.
+The upstream is a stub websocket + HTTP server (recording the handshake) or a real ``viser.ViserServer``,
+behind a stand-in hub with the ``labeler.hub.ReviewHub`` interface; the last test goes through the
+app's own hub (``labeler.hub``) to a tiny hand-made cluster run.
 """
 
 from __future__ import annotations
 
 import asyncio
+import struct
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from typing import Any
 
+import msgspec
 import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
@@ -21,6 +24,7 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
 from app.api.routes.review_view import TICKET_HEADER, LazyReviewHub
+from app.db.engine import session_scope
 from app.models import Role, User
 from app.services.errors import Conflict, NotFound
 from tests.conftest import PASSWORD
@@ -333,3 +337,45 @@ def test_real_viser_server_through_the_proxy(client: TestClient, users: dict[Rol
             assert len(first) > 0
     finally:
         server.stop()
+
+
+CAMERA = {
+    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, 0.0, 10.0],
+    "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 480, "image_width": 640,
+    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0],
+}  # fmt: skip
+
+
+def viser_payload(message: bytes) -> bytes:
+    """The msgpack part of a viser message: [u64 size][u64 zstd size][zstd msgpack][raw buffers]."""
+    import zstandard
+
+    size, packed = struct.unpack_from("<QQ", message)
+    return zstandard.ZstdDecompressor().decompress(message[16 : 16 + packed], max_output_size=size)
+
+
+@pytest.mark.timeout(120)
+def test_real_hub_through_the_proxy(client: TestClient, users: dict[Role, User]) -> None:
+    """The app's own hub (built on first use) accepts the proxy's tickets: each user gets a session."""
+    viser = pytest.importorskip("viser")
+    from tests.support.review import toy_run
+
+    runtime = client.app.state.runtime  # type: ignore[attr-defined]
+    with session_scope(runtime.engine) as session:
+        toy = toy_run(session, runtime.settings.data_dir)
+    protocol = f"viser-v{viser.__version__}"
+    for role in (Role.viewer, Role.annotator):
+        headers = login(client, role.value)
+        page = client.get(f"/sequences/{toy.sequence_id}/review", headers=headers)
+        assert page.status_code == 200, page.text
+        panel = f"{role.value} ({role.value})".encode()  # the GUI header names user and role
+        with client.websocket_connect(
+            f"/sequences/{toy.sequence_id}/review", subprotocols=[protocol], headers=headers
+        ) as ws:
+            assert ws.accepted_subprotocol == protocol
+            ws.send_bytes(msgspec.msgpack.encode(CAMERA))  # what a browser sends first
+            for _ in range(500):
+                if panel in viser_payload(ws.receive_bytes()):
+                    break
+            else:
+                pytest.fail(f"no review panel for {role.value}")
