@@ -4,7 +4,8 @@ For each slope (``--slopes``, percent grade; ``SceneConfig.slope_deg = atan(grad
 towards ``--azimuth`` degrees, with ground bumps of up to ``--bump-amplitude`` m, by default the
 simulator's 0.25 m), simulates a seeded random plot (``--trees`` stems, 640 x 360 analytic
 stereo, true poses, every ``--stride``-th camera frame), opens it as ingest does,
-fuses it with the app's default :class:`~app.services.mapping.FuseParams`, and removes the ground
+fuses it with the app's default :class:`~app.services.mapping.FuseParams` (``--fusion`` picks
+another ``FusionConfig.method``), and removes the ground
 with :func:`~pipeline.ground.ransac.ransac_ground` (``RansacConfig()``: the paper's 1000
 iterations and 0.5 m) and with :func:`~pipeline.ground.terrain.terrain_ground`
 (``TerrainConfig()``). Against the simulator's ground truth (its trees and height field):
@@ -33,6 +34,7 @@ import shutil
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -45,7 +47,7 @@ from pipeline.ground.ransac import RansacConfig, ransac_ground
 from pipeline.ground.terrain import TerrainConfig, terrain_ground
 from pipeline.ingest.open import open_source
 from pipeline.ingest.source import SequenceSource
-from pipeline.mapping.fusion import fuse_frames
+from pipeline.mapping.fusion import FusionMethod, fuse_frames
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, build_scene, generate_sequence
 from pipeline.sim.scene import Scene
 
@@ -140,9 +142,15 @@ def _frame(source: SequenceSource, index: int) -> tuple[npt.NDArray[np.float32],
 
 
 def run_slope(
-    config: SimConfig, work_dir: Path, *, keep: bool = False, workers: int = 1, log: Any = None
+    config: SimConfig,
+    work_dir: Path,
+    *,
+    fusion: FusionMethod = "auto",
+    keep: bool = False,
+    workers: int = 1,
+    log: Any = None,
 ) -> dict[str, Any]:
-    """Simulate, fuse and score one plot."""
+    """Simulate, fuse (``FuseParams()`` with ``FusionConfig.method = fusion``) and score one plot."""
     say = log or (lambda _msg: None)
     work_dir.mkdir(parents=True, exist_ok=True)
     folder = Path(tempfile.mkdtemp(prefix="ground-", dir=work_dir))
@@ -153,7 +161,9 @@ def run_slope(
         source = open_source(folder)
         t0 = time.perf_counter()
         fused = fuse_frames(
-            partial(_frame, source), source.poses, config=fusion_config(FuseParams())
+            partial(_frame, source),
+            source.poses,
+            config=replace(fusion_config(FuseParams()), method=fusion),
         )
         fused_s = time.perf_counter() - t0
         say(f"slope {config.scene.slope_deg:.1f} deg: {sim.n_frames} frames ({simulated:.0f} s), "
@@ -190,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--azimuth", type=float, default=45.0, help="uphill direction, degrees")
     parser.add_argument("--bump-amplitude", type=float, default=None,
                         help="bound of the ground bumps, m (default: the simulator's, 0.25)")  # fmt: skip
+    parser.add_argument("--fusion", choices=["auto", "tsdf", "voxel_mean"], default="auto",
+                        help="FusionConfig.method (default: the app's, auto)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--trees", type=int, default=15)
     parser.add_argument("--plot-size", type=float, default=20.0, help="metres")
@@ -209,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
             frame_stride=args.stride, bump_amplitude_m=args.bump_amplitude,
         )  # fmt: skip
         key = f"{slope:g}"
-        result = run_slope(config, args.work_dir, keep=args.keep, workers=args.workers, log=say)
+        result = run_slope(config, args.work_dir, fusion=args.fusion, keep=args.keep,
+                           workers=args.workers, log=say)  # fmt: skip
         results[key] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in result.items()}
     _print_table(results)
     print(json.dumps(results))
