@@ -72,6 +72,9 @@ class ViserClientView:
         self.session: ReviewSession | None = None
         self._gizmo: viser.TransformControlsHandle | None = None
         self._box_inputs: dict[str, viser.GuiNumberHandle[float]] = {}
+        # What each Box input last showed (typed by the user or written by a render): a render writes
+        # only the values that differ, so it never reverts a user's change still in flight.
+        self._box_known: dict[str, float] = {}
 
     # -- building -----------------------------------------------------------------------------------
 
@@ -158,7 +161,9 @@ class ViserClientView:
         def changed(event: Any) -> None:
             if event.client is None or self.session is None:
                 return
-            self.session.set_draw_box(**{key: float(handle.value)})
+            value = float(handle.value)
+            self._box_known[key] = round(value, 4)
+            self.session.set_draw_box(**{key: value})
 
         return changed
 
@@ -205,7 +210,10 @@ class ViserClientView:
                 (box.x, box.y, box.z, box.dx, box.dy, box.dz),
                 strict=True,
             ):
-                self._box_inputs[key].value = round(float(value), 4)  # type: ignore[misc]
+                shown = round(float(value), 4)
+                if self._box_known.get(key) != shown:
+                    self._box_known[key] = shown
+                    self._box_inputs[key].value = shown  # type: ignore[misc]
 
     def show_selection(self, box_view: Box3D | None) -> None:
         if box_view is None:
