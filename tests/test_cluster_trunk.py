@@ -71,7 +71,7 @@ def test_fit_trunk_recovers_a_leaning_tapered_trunk() -> None:
     ("name", "points"),
     [
         ("bush: too low", _blob((0.0, 0.0, 0.5), (0.6, 0.6, 0.5))),
-        ("crown: no trunk below 1.5 m", _blob((0.0, 0.0, 4.0), (1.5, 1.5, 1.5))),
+        ("crown: no trunk below it", _blob((0.0, 0.0, 4.0), (1.5, 1.5, 1.5))),
         ("log: too low", _trunk((0.0, 0.0), 0.15, h=(0.0, 0.3))),
         # Slices are 0.2 m from a multiple of 0.2 m: the top one here is [1.2, 1.4) < 1.6 m.
         ("stump: below 1.6 m", _trunk((0.0, 0.0), 0.15, h=(0.55, 1.35))),
@@ -82,6 +82,14 @@ def test_fit_trunk_recovers_a_leaning_tapered_trunk() -> None:
 )  # fmt: skip
 def test_clutter_has_no_trunk(name: str, points: FloatArray) -> None:
     assert fit_trunk(points, points[:, 2]) is None, name
+
+
+def test_a_trunk_hidden_below_counts_when_it_starts_low_enough() -> None:
+    # Low foliage hides the trunk up to 2.3 m: its slices start at 2.2 m (multiples of 0.2 m).
+    hidden = _trunk((0.0, 0.0), 0.05, h=(2.3, 4.0))
+    model = fit_trunk(hidden, hidden[:, 2])
+    assert model is not None and model.h_lo == pytest.approx(2.2)
+    assert fit_trunk(hidden, hidden[:, 2], TrunkConfig(max_base_height_m=2.1)) is None
 
 
 def test_trunk_mask_keeps_the_fitted_cylinder_plus_the_margin() -> None:

@@ -65,8 +65,10 @@ class TrunkConfig:
     min_slices : int, default=5
     min_span_m : float, default=1.0
         The supporting slices must span this much height (lowest slice bottom to highest top).
-    max_base_height_m : float, default=1.5
-        The lowest supporting slice must start below this height above the ground.
+    max_base_height_m : float, default=2.5
+        The lowest supporting slice must start below this height above the ground (a trunk
+        whose lower part is hidden in low foliage or a bush still counts; on the simulated full
+        plot 1.5 m missed 2 of 24 trees whose consistent circles only began at 1.8-2.2 m).
     min_top_height_m : float, default=1.6
         The highest supporting slice must reach this height above the ground (above breast
         height; bushes and logs stay below some 1.1 m).
@@ -90,7 +92,7 @@ class TrunkConfig:
     max_lean_deg: float = 20.0
     min_slices: int = 5
     min_span_m: float = 1.0
-    max_base_height_m: float = 1.5
+    max_base_height_m: float = 2.5
     min_top_height_m: float = 1.6
     margin_m: float = 0.005
     seed: int = 0

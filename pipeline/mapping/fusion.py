@@ -65,9 +65,11 @@ class FusionConfig:
         ``r0`` of the inverse-variance weights.
     method : {"auto", "tsdf", "voxel_mean"}, default="auto"
         See the module docstring.
-    truncation_m, max_truncation_m : float, default=0.05, 0.3
+    truncation_m, max_truncation_m : float, default=0.05, 0.2
         Smallest and largest TSDF truncation, metres (at least two voxels are used): the band
-        around each measured surface in which a frame updates the signed distance.
+        around each measured surface in which a frame updates the signed distance. A band much
+        wider than a thin trunk leaves surfaces behind it (0.3 m: a "second trunk" behind a
+        0.19 m one on the small simulated plot) and blurs trunks into foliage.
     truncation_sigmas : float, default=2.5
         The truncation of a range band is this many times its expected depth noise
         (:mod:`pipeline.mapping.tsdf`), clipped to the two bounds above.
@@ -95,7 +97,7 @@ class FusionConfig:
     reference_range_m: float = 1.0
     method: FusionMethod = "auto"
     truncation_m: float = 0.05
-    max_truncation_m: float = 0.3
+    max_truncation_m: float = 0.2
     truncation_sigmas: float = 2.5
     stereo_noise_px: float = 0.3
     stereo_baseline_m: float = 0.12
