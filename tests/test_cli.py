@@ -211,7 +211,9 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
     trajectory = data / "sequences" / "1" / "trajectory"
     poses_before = (trajectory / "poses.npy").read_bytes()
     assert not (trajectory / "poses_refined.npy").exists()
-    refined = run_cli(data, "fuse", "w", "--max-range-m", "6", "--refine-poses")
+    refined = run_cli(
+        data, "fuse", "w", "--max-range-m", "6", "--refine-poses", "--refine-gain", "0.5"
+    )
     assert refined.returncode == 0, refined.stderr
     assert (trajectory / "poses_refined.npy").is_file()
     assert (trajectory / "poses.npy").read_bytes() == poses_before
@@ -220,8 +222,11 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
     recorded = json.loads(params) if isinstance(params, str) else params
     assert recorded["refine_poses"] is True and recorded["refined"] is True
     assert recorded["refine"]["voxel_m"] == RefineConfig().voxel_m
+    assert recorded["refine"]["correction_gain"] == 0.5
     bad = run_cli(data, "fuse", "w", "--voxel-m", "0")
     assert bad.returncode == 2 and "voxel_m" in bad.stderr
+    bad_gain = run_cli(data, "fuse", "w", "--refine-poses", "--refine-gain", "0")
+    assert bad_gain.returncode == 2 and "correction_gain" in bad_gain.stderr
     missing = run_cli(data, "labels", "nope")
     assert missing.returncode == 1
     assert "no sequence named 'nope'" in missing.stderr

@@ -112,6 +112,13 @@ def fuse(
             "RefineConfig; the refined poses are stored beside the original ones).",
         ),
     ] = False,
+    refine_gain: Annotated[
+        float,
+        typer.Option(
+            help="With --refine-poses: fraction of each ICP correction applied, (0, 1]; "
+            "0.3 averages the registration noise of several frames."
+        ),
+    ] = _FUSE_DEFAULTS.refine.correction_gain,
 ) -> None:
     """Build the global map of a sequence from its posed frames."""
     try:
@@ -121,6 +128,7 @@ def fuse(
             min_observations=min_observations,
             use_provided_map=provided,
             refine_poses=refine_poses,
+            refine=mapping_service.RefineParams(correction_gain=refine_gain),
         )
     except ValueError as exc:
         fail(str(exc), code=2)
