@@ -40,7 +40,7 @@ def register_builtin() -> None:
             params_model=FuseJobParams,
             handler="app.jobs.handlers.pipeline:fuse",
             required_role=Role.lead,
-            description="Fuse a sequence's posed frames into its global map (voxel averaging).",
+            description="Fuse a sequence's posed frames into its global map (TSDF for organized frames, else voxel averaging).",
         )
     )
     register(
