@@ -12,8 +12,9 @@ ground up over 1.5 m). This is where the paper's annotator removed its 5 false c
 * A cluster with a trunk becomes a *proposed* tree whose points are the trunk's (within the fitted
   radius plus ``trunk.margin_m`` of the axis): attached low foliage, branches, a crown seen from far
   and stray surface are cut off and become noise (-1), so that the labels' boxes (their size is the
-  tree's diameter) and the diameter are the trunk's. Its DBH and trunk centre come from the trunk
-  model at breast height. When the rest of the cluster (beyond ``trunk_clearance_m`` of the first
+  tree's diameter) and the diameter are the trunk's. Its measures (DBH, trunk centre, base,
+  height) are :func:`~pipeline.cluster.geometry.measure_cluster`'s on the trunk's points, the same
+  a reviewer's edit re-measures. When the rest of the cluster (beyond ``trunk_clearance_m`` of the first
   trunk) still holds ``min_cluster_points`` and a second trunk, that is a proposed tree too (two
   trees linked by foliage or smear), up to ``max_trunks_per_cluster``. Clusters without a trunk
   that stand on top of each other (overlapping x-y footprints: a trunk cut in two by foliage in
@@ -36,7 +37,6 @@ import numpy.typing as npt
 from pipeline.cluster.dbscan import dbscan
 from pipeline.cluster.geometry import TreeGeometry, measure_cluster
 from pipeline.cluster.trunk import TrunkConfig, TrunkModel, fit_trunk, trunk_mask
-from pipeline.geometry.boxes import axis_aligned_from_points
 from pipeline.ground.ransac import GroundPlane, RansacConfig, ransac_ground
 from pipeline.ground.terrain import TerrainConfig, terrain_ground
 
@@ -154,23 +154,6 @@ def remove_ground(
         return model.ground, model.height_at
     plane = ransac_ground(points, config.ransac)
     return plane.ground, plane_height(plane)
-
-
-def _trunk_geometry(
-    pts: npt.NDArray[np.float64], model: TrunkModel, height: HeightFn, breast_height_m: float
-) -> TreeGeometry:
-    trunk_xy = model.centre_at(breast_height_m)
-    base_z = float(np.asarray(height(trunk_xy[None, :])).reshape(-1)[0])
-    return TreeGeometry(
-        box=axis_aligned_from_points(pts),
-        point_count=len(pts),
-        base_z_m=base_z,
-        height_m=float(pts[:, 2].max()) - base_z,
-        trunk_xy=trunk_xy,
-        dbh_m=2.0 * float(model.radius_at(breast_height_m)),
-        dbh_fit_rms_m=model.rms_m,
-        arc_deg=model.arc_deg,
-    )
 
 
 def _overlap(a: TrunkModel, b: TrunkModel, cfg: ClusterConfig) -> bool:
@@ -305,10 +288,12 @@ def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> C
             continue
         if i in found:
             union, trunks = found[i]
-            for model, mask in trunks:
+            for _model, mask in trunks:
                 label = len(clusters)
                 labels[union[mask]] = label
-                geometry = _trunk_geometry(pts[union[mask]], model, height, cfg.breast_height_m)
+                geometry = measure_cluster(
+                    pts[union[mask]], ground_height=height, breast_height_m=cfg.breast_height_m
+                )
                 clusters.append(ClusterSummary(label, int(np.count_nonzero(mask)), False, geometry))
             continue
         label = len(clusters)
