@@ -245,3 +245,23 @@ def test_terrain_refuses_a_grid_spanning_kilometres() -> None:
         terrain_ground(np.array([[0.0, 0.0, np.nan]] * 30))
     with pytest.raises(ValueError, match="shape"):
         terrain_ground(np.zeros((30, 2)))
+
+
+def test_terrain_of_a_part_with_the_whole_maps_corner_has_the_whole_maps_cells() -> None:
+    # Ground with a 0.4 m step every 1.3 m along x: cell boundaries decide each cell's height.
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0.0, 12.0, size=(60_000, 2))
+    z = 0.4 * np.floor(xy[:, 0] / 1.3)
+    pts = np.column_stack([xy, z])
+    whole = terrain_ground(pts, TerrainConfig(smooth_cells=1, refine_steps=0))
+    part = pts[(xy[:, 0] > 4.3) & (xy[:, 0] < 9.1)]
+    cfg = TerrainConfig(smooth_cells=1, refine_steps=0)
+    aligned = terrain_ground(part, cfg, grid_origin_xy=pts[:, :2].min(axis=0))
+    shifted = terrain_ground(part, cfg)
+    inner = part[(part[:, 0] > 6.0) & (part[:, 0] < 8.0), :2]
+    np.testing.assert_allclose(aligned.height_at(inner), whole.height_at(inner), atol=1e-9)
+    assert np.abs(shifted.height_at(inner) - whole.height_at(inner)).max() > 0.05
+    with pytest.raises(ValueError, match="grid_origin_xy"):
+        terrain_ground(part, cfg, grid_origin_xy=[0.0, np.nan])
+    with pytest.raises(ValueError, match="grid_origin_xy"):
+        terrain_ground(part, cfg, grid_origin_xy=[0.0])

@@ -98,7 +98,10 @@ class RunArrays:
                 cell_m=float(params.get("terrain_cell_m", 1.0)),
                 height_m=float(params.get("terrain_height_m", 0.15)),
             )
-            return terrain_ground(local, config).height_at if len(local) else None
+            if not len(local):
+                return None
+            corner = self.points[:, :2].min(axis=0)  # the run's grid: the whole map's corner
+            return terrain_ground(local, config, grid_origin_xy=corner).height_at
         ground = self.points[self.ground]
         if len(ground) < 3:
             return None

@@ -91,7 +91,12 @@ class GroundModel:
         return pts[:, 2] - self.height_at(pts[:, :2])
 
 
-def terrain_ground(points: npt.ArrayLike, config: TerrainConfig | None = None) -> GroundModel:
+def terrain_ground(
+    points: npt.ArrayLike,
+    config: TerrainConfig | None = None,
+    *,
+    grid_origin_xy: npt.ArrayLike | None = None,
+) -> GroundModel:
     """Estimate a ground surface under a z-up map and mark the points near it.
 
     Parameters
@@ -99,6 +104,9 @@ def terrain_ground(points: npt.ArrayLike, config: TerrainConfig | None = None) -
     points : array-like of shape (N, 3)
         Finite points, metres (z up).
     config : TerrainConfig, optional
+    grid_origin_xy : array-like of shape (2,), optional
+        Corner of cell (0, 0), metres; defaults to the points' smallest x and y. A part of a map
+        modelled again with the whole map's corner gets the same cells as the whole map had.
 
     Returns
     -------
@@ -118,7 +126,15 @@ def terrain_ground(points: npt.ArrayLike, config: TerrainConfig | None = None) -
         raise ValueError(f"points must have shape (N, 3) with N >= 1, got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ValueError("points must be finite")
-    origin = pts[:, :2].min(axis=0)
+    low = pts[:, :2].min(axis=0)
+    if grid_origin_xy is None:
+        origin = low
+    else:
+        origin = np.asarray(grid_origin_xy, dtype=np.float64)
+        if origin.shape != (2,) or not np.all(np.isfinite(origin)):
+            raise ValueError(f"grid_origin_xy must be 2 finite numbers, got {grid_origin_xy!r}")
+        # Whole cells below the points: the same cell boundaries, no empty rows before them.
+        origin = origin + np.floor((low - origin) / cfg.cell_m) * cfg.cell_m
     ij = np.floor((pts[:, :2] - origin) / cfg.cell_m).astype(np.int64)
     shape = tuple(int(v) + 1 for v in ij.max(axis=0))
     if shape[0] * shape[1] > MAX_CELLS:
