@@ -231,3 +231,17 @@ def test_tsdf_bad_arguments() -> None:
     flat = [np.zeros((4, 3), np.float32)]
     with pytest.raises(ValueError, match=r"frame 0: TSDF fusion needs organized \(H, W, 3\)"):
         fuse_frames(_loader(flat), np.eye(4)[None], config=FusionConfig(method="tsdf"))
+
+
+def test_tsdf_skips_a_band_without_depth() -> None:
+    # Open3D aborts ("No block is touched") on a depth image without a valid pixel; a range band
+    # whose pixels all lost their depth (e.g. to the edge filter) must be skipped, not crash.
+    from pipeline.mapping.tsdf import Integrator, PreparedFrame
+
+    integrator = Integrator(FusionConfig(method="tsdf").tsdf_settings(), with_colors=False)
+    band = np.full((60, 80), 255, np.uint8)
+    band[10, 10] = 0
+    frame = PreparedFrame(depth=np.zeros((60, 80), np.float32), band=band, colors=None,
+                          intrinsics=(50.0, 50.0, 40.0, 30.0))  # fmt: skip
+    assert integrator.add(frame, np.eye(4))
+    assert len(integrator.voxels(1.0)[0]) == 0

@@ -198,6 +198,8 @@ class Integrator:
             depth = o3d.t.geometry.Image(o3c.Tensor(band_depth))
             mult = trunc / self.settings.voxel_m
             coords = self._blocks(band_depth, k, extrinsic, trunc, depth_max)
+            if coords.shape[0] == 0:  # no depth in this band: Open3D refuses to touch no block
+                continue
             if color is not None:
                 self.grid.integrate(coords, depth, color, k, k, extrinsic, 1.0, depth_max, mult)
             else:
@@ -230,11 +232,15 @@ class Integrator:
             shift = -trunc + half_m * (2 * step + 1)
             shifted = np.where(valid, depth + np.float32(shift), np.float32(0.0))
             shifted = np.where(shifted > 0, shifted, np.float32(0.0)).astype(np.float32)
+            if not shifted.any():  # Open3D aborts on an image that touches no block
+                continue
             image = o3d.t.geometry.Image(o3c.Tensor(shifted))
             coords = self.grid.compute_unique_block_coordinates(
                 image, k, extrinsic, 1.0, depth_max + trunc, half_m / self.settings.voxel_m
             )
             parts.append(coords.numpy())
+        if not parts:
+            return o3c.Tensor(np.zeros((0, 3), dtype=np.int32))
         unique = np.unique(np.concatenate(parts).reshape(-1, 3), axis=0)
         return o3c.Tensor(np.ascontiguousarray(unique, dtype=np.int32))
 
