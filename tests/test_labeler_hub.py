@@ -34,6 +34,7 @@ from labeler.viser_internals import raw_connection
 from pipeline.geometry.boxes import axis_aligned_from_points
 from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
 from tests.conftest import make_user
+from tests.support.asyncrun import run_coroutine
 from tests.support.review import ToyRun, toy_run
 
 CAMERA = {
@@ -72,7 +73,7 @@ async def _talk(port: int, headers: dict[str, str], *, listen_s: float = 1.5) ->
 
 
 def talk(port: int, headers: dict[str, str], **kwargs: Any) -> Outcome:
-    return asyncio.run(_talk(port, headers, **kwargs))
+    return run_coroutine(_talk(port, headers, **kwargs))
 
 
 @pytest.fixture
@@ -218,7 +219,7 @@ def test_an_accepted_client_gets_a_live_review_session(
                 assert time.monotonic() < deadline, "the change was not pushed"
                 await asyncio.sleep(0.1)
 
-    asyncio.run(review_while_connected())
+    run_coroutine(review_while_connected())
     a = review.get_cluster(session, cluster_id=toy.a)
     session.refresh(a)
     assert (a.status, a.reviewed_by_id) == (ClusterStatus.accepted, ann.id)
