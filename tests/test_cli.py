@@ -208,6 +208,13 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
         assert result.returncode == 0, (args, result.stderr)
         assert expected in result.stdout, (args, result.stdout)
     assert (tmp_path / "kitti" / "ImageSets" / "train.txt").read_text().count("\n") == 20
+    sparse_files = sorted((data / "sequences" / "1").rglob("sparse/*.npy"))
+    assert len(sparse_files) == 20
+    sparse_before = [f.read_bytes() for f in sparse_files]
+    one_pass = run_cli(data, "labels", "w", "--sparsify")
+    assert one_pass.returncode == 0, one_pass.stderr
+    assert "boxes in" in one_pass.stdout and "sparsified w:" in one_pass.stdout
+    assert [f.read_bytes() for f in sparse_files] == sparse_before  # same scans, one pass
     trajectory = data / "sequences" / "1" / "trajectory"
     poses_before = (trajectory / "poses.npy").read_bytes()
     assert not (trajectory / "poses_refined.npy").exists()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 from sqlmodel import Session
@@ -199,6 +199,13 @@ def labels(
     require_review: Annotated[
         bool, typer.Option("--require-review", help="Refuse unless the review is complete.")
     ] = False,
+    sparsify: Annotated[
+        bool,
+        typer.Option(
+            "--sparsify",
+            help="Also sparsify every frame (default scan lines) in the same pass over the frames.",
+        ),
+    ] = False,
 ) -> None:
     """Per-frame labels from the accepted clusters of the latest run."""
     params = labeling_service.LabelParams(
@@ -206,13 +213,25 @@ def labels(
         min_points_inside=min_points_inside,
         require_review_complete=require_review,
     )
-    _, label_set = _run_on_sequence(
-        f"labels {name}", name, labeling_service.generate_labels, params
-    )
+    if sparsify:
+        sparse_params = labeling_service.SparsifyParams()
+
+        def both(session: Session, **kwargs: Any) -> tuple[Any, int]:
+            return labeling_service.generate_labels_and_sparsify(
+                session, sparsify=sparse_params, **kwargs
+            )
+
+        _, (label_set, total) = _run_on_sequence(f"labels {name}", name, both, params)
+    else:
+        _, label_set = _run_on_sequence(
+            f"labels {name}", name, labeling_service.generate_labels, params
+        )
     typer.echo(
         f"labels of {name}: {label_set.box_count} boxes in {label_set.labeled_frame_count} of "
         f"{label_set.frame_count} frames"
     )
+    if sparsify:
+        typer.echo(f"sparsified {name}: {total} points")
 
 
 def sparsify(
