@@ -45,6 +45,7 @@ __all__ = [
     "FrameLabel",
     "LabelConfig",
     "cluster_boxes",
+    "clusters_in_reach",
     "frame_labels",
     "label_sequence",
     "labels_from_array",
@@ -439,7 +440,7 @@ def _run_frame(task: _FrameTask) -> tuple[FrameLabel, ...]:
     )
 
 
-def _near(
+def clusters_in_reach(
     hulls: Mapping[int, FloatArray], poses: FloatArray, max_range_m: float
 ) -> list[dict[int, FloatArray]]:
     """Per pose the clusters whose box centre can be within range: a cheap, exact superset.
@@ -514,7 +515,7 @@ def label_sequence(
         clean[int(cid)] = arr
     for k, pose in enumerate(pose_arr):
         check_transform(pose, name=f"pose of frame {k}")
-    near = _near(clean, pose_arr, config.max_range_m)
+    near = clusters_in_reach(clean, pose_arr, config.max_range_m)
     tasks = [
         _FrameTask(k, pose, near[k], load_frame, config, camera) for k, pose in enumerate(pose_arr)
     ]

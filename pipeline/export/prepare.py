@@ -22,7 +22,6 @@ next frame is computed. Progress is reported per chunk, in frames.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -32,10 +31,10 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.executor import Executor, ProgressCallback, SerialExecutor
-from pipeline.geometry.transforms import apply, check_transform, invert
+from pipeline.geometry.transforms import check_transform
 from pipeline.io.arraystore import ArrayStore
 from pipeline.io.layout import frame_key
-from pipeline.labels import FrameLabel, LabelConfig, frame_labels
+from pipeline.labels import FrameLabel, LabelConfig, clusters_in_reach, frame_labels
 from pipeline.sparsify import SparsifyConfig, sparsify
 
 __all__ = [
@@ -160,31 +159,6 @@ def _check_camera(camera: PinholeCamera, labels: LabelConfig, scan: SparsifyConf
              cy_px=c.cy_px, fy_px=c.fy_px)  # fmt: skip
 
 
-def _in_range(
-    hulls: Mapping[int, FloatArray], poses: FloatArray, max_range_m: float
-) -> list[dict[int, FloatArray]]:
-    """Per pose the clusters whose camera-frame box centre can be within range (a superset).
-
-    Every vertex lies within ``r`` (half the diagonal of the cluster's world bounding box) of that
-    box's centre ``p``, so each axis of the camera-frame box centre lies within ``r`` of
-    ``T p`` and its horizontal range is at least ``hypot(T p) - sqrt(2) r``. Only a cheap
-    pre-filter: :func:`~pipeline.labels.frame_labels` applies the exact range test.
-    """
-    if not hulls or math.isinf(max_range_m):
-        return [dict(hulls) for _ in poses]
-    ids = list(hulls)
-    lo = np.array([hulls[c].min(axis=0) for c in ids])
-    hi = np.array([hulls[c].max(axis=0) for c in ids])
-    centres = (lo + hi) / 2
-    reach = math.sqrt(2) * np.linalg.norm(hi - lo, axis=1) / 2 * (1 + 1e-9) + 1e-9
-    out = []
-    for pose in poses:
-        local = apply(invert(pose), centres)
-        keep = np.hypot(local[:, 0], local[:, 1]) - reach <= max_range_m
-        out.append({c: hulls[c] for c, k in zip(ids, keep, strict=True) if k})
-    return out
-
-
 def label_and_sparsify(
     store_root: str,
     hulls: Mapping[int, npt.ArrayLike],
@@ -245,7 +219,7 @@ def label_and_sparsify(
         if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) == 0:
             raise ValueError(f"hull of cluster {cid} must have shape (M >= 1, 3), got {arr.shape}")
         clean[int(cid)] = arr
-    near = _in_range(clean, pose_arr, label_config.max_range_m)
+    near = clusters_in_reach(clean, pose_arr, label_config.max_range_m)
     n = len(pose_arr)
     frames = [
         _Frame(k, pose, near[k], k + PREFETCH_FRAMES if k + PREFETCH_FRAMES < n else None)
