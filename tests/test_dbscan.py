@@ -185,3 +185,53 @@ def test_edge_cases_and_validation() -> None:
         dbscan(np.zeros((4, 3)), min_samples=0)
     with pytest.raises(ValueError, match="finite"):
         dbscan(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
+
+
+@pytest.mark.parametrize("min_samples", [2, 6, 12])
+def test_quantised_points_on_cell_boundaries(min_samples: int) -> None:
+    """Coordinates on a 1 cm lattice with eps 6 cm: many points lie exactly on cell sides (eps / 3 is
+    just over 2 cm) and many distances tie exactly, for the per-point bounds and exact counts."""
+    rng = np.random.default_rng(12)
+    points = np.round(rng.uniform(0, 0.6, size=(2500, 3)), 2)
+    _assert_same_clustering(points, 0.06, min_samples)
+
+
+@pytest.mark.parametrize("exhaust_points", [0, 500])
+def test_specks_beside_dense_clusters(monkeypatch: pytest.MonkeyPatch, exhaust_points: int) -> None:
+    """Dense clumps with small groups of core points around them at about eps: the groups are
+    finished by exact pair tests (or, with no budget for those, by the block frontier)."""
+    from pipeline.cluster import dbscan as module
+
+    monkeypatch.setattr(module, "_EXHAUST_POINTS", exhaust_points)
+    monkeypatch.setattr(module, "_EXHAUST_SHARE", 0.0)
+    rng = np.random.default_rng(13)
+    parts = [rng.normal(centre, 0.02, size=(600, 3)) for centre in ([0, 0, 0], [0.5, 0, 0])]
+    for _ in range(40):
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        centre = direction * rng.uniform(0.06, 0.16) + [0.5 * rng.integers(0, 2), 0, 0]
+        parts.append(centre + rng.normal(0, 0.01, size=(int(rng.integers(3, 12)), 3)))
+    points = np.vstack([*parts, rng.uniform(-0.3, 0.8, size=(300, 3))])
+    for min_samples in (3, 5, 10):
+        _assert_same_clustering(points, 0.1, min_samples)
+
+
+def test_exact_pairs_in_small_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The exact neighbour pairs are tested in chunks; tiny chunks give the same clustering."""
+    from pipeline.cluster import dbscan_grid
+
+    rng = np.random.default_rng(14)
+    points = np.vstack([rng.normal(0, 0.08, size=(800, 3)), rng.uniform(-0.5, 0.5, (800, 3))])
+    expected = dbscan(points, eps_m=0.1, min_samples=8)
+    monkeypatch.setattr(dbscan_grid, "_PAIR_CHUNK", 50)
+    chunked = dbscan(points, eps_m=0.1, min_samples=8)
+    np.testing.assert_array_equal(chunked.labels, expected.labels)
+    np.testing.assert_array_equal(chunked.core, expected.core)
+    _assert_same_clustering(points, 0.1, 8)
+
+
+def test_far_from_the_origin() -> None:
+    """Large coordinates (a map in projected metres): cells and bounds stay exact."""
+    rng = np.random.default_rng(15)
+    points = rng.uniform(0, 1.5, size=(3000, 3)) + np.array([512_345.0, 6_712_345.0, 250.0])
+    _assert_same_clustering(points, 0.1, 10)

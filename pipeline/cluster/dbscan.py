@@ -4,25 +4,33 @@ Same definition as Ester et al. (1996) and scikit-learn: a point is *core* when 
 ``min_samples`` points (itself included) lie within ``eps_m`` (distance ``<= eps_m``); core points
 within ``eps_m`` of each other share a cluster; a non-core point within ``eps_m`` of a core point is a
 *border* point of the cluster of its nearest core point (scikit-learn takes the first one found;
-nearest is the deterministic choice); all others are noise (-1).
+nearest is the deterministic choice, the lowest input index among equally near ones); all others are
+noise (-1).
 
-Points are binned into cubic cells of side ``s`` just under ``eps_m / 3``. Two cells ``d`` apart (in
-cells, per axis) hold points at most ``s * |(|d| + 1)|`` apart, so for the *sure* offsets
-(``sum((|d| + 1)^2) <= 9``: the 3 x 3 x 3 block less its corners) every pair is within ``eps_m``.
-Cells are sorted by key with z fastest, so the sure cells of one ``(x, y)`` column are one run of
-consecutive cells, found by two binary searches; prefix sums count their points.
+Points are binned into cubic cells of side ``s`` just under ``eps_m / 3`` and sorted by cell key (z
+fastest), so that each cell's points, and the cells of one ``(x, y)`` column, are consecutive. Two
+cells ``d`` apart (in cells, per axis) hold points at most ``s * |(|d| + 1)|`` apart, so for the
+*sure* offsets (``sum((|d| + 1)^2) <= 9``: the 3 x 3 x 3 block less its corners) every pair is
+within ``eps_m``; points of cells with ``sum(max(|d| - 1, 0)^2) > 9`` are never within ``eps_m``.
 
-1. *Core flags*: a cell's count plus its sure neighbours' counts is a lower bound of each of its
-   points' neighbour count. Only the points of cells below ``min_samples`` are counted exactly, by a
-   k-nearest-neighbour query (``k = min_samples``; it also lists every neighbour of the points that
-   turn out not to be core, for step 3).
-2. *Core connectivity*: core cells that are sure neighbours are joined without a distance test, and
-   so are the core neighbours the exact counts found. Points of components still small are linked
-   to their nearest core neighbours (k-NN). Then, as two core points within ``eps_m`` lie in the same
-   or adjacent *blocks* of side ``eps_m``, only the points of blocks that see more than one
-   component (in themselves or next to them) are paired exactly (``cKDTree.query_pairs``), and the
-   components they link merge. Every join is a true core pair within ``eps_m``, and every core pair
-   within ``eps_m`` in different components is tested, so the clusters are exact.
+1. *Core flags*: a cell's count plus its sure neighbours' counts (each cell's 9 forward sure
+   neighbours are found by 4 binary searches, the rest by symmetry) is a lower bound of each of its
+   points' neighbour count. For the points of cells below ``min_samples`` a finer bound adds the
+   cells of the 5 x 5 x 5 block that lie wholly within ``eps_m`` of the point itself (one binary
+   search per cell and column, the column's occupied cells as bits). The points still below it
+   are counted exactly (:func:`~pipeline.cluster.dbscan_grid.neighbour_pairs`): every point of every
+   cell whose near side is within ``eps_m`` of the point is tested, with the distance computed as
+   ``cKDTree`` does (``sqrt((dx^2 + dy^2) + dz^2) <= eps_m``); this also lists every neighbour of
+   the points that turn out not to be core, for step 3.
+2. *Core connectivity*: core cells that are sure neighbours are joined without a distance test
+   (runs of cells one above the other first, then the edges between those runs), and so are the
+   core pairs the exact counts found. The smallest components, up to a budget of points, are then
+   finished exactly: every pair within ``eps_m`` of their points is tested. Then, as two core
+   points within ``eps_m`` lie in the same or adjacent *blocks* of 4 x 4 x 4 cells (side over
+   ``eps_m``), only the points of the other components in blocks that see more than one of them
+   (in themselves or next to them) are paired exactly (``cKDTree.query_pairs``), and the
+   components they link merge. Every join is a true core pair within ``eps_m``, and every core
+   pair within ``eps_m`` in different components is tested, so the clusters are exact.
 3. *Border points*: each non-core point takes the cluster of its nearest core neighbour.
 
 Labels are numbered by first appearance in the input order, so results are reproducible.
@@ -36,50 +44,28 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
-Column = tuple[int, int, int, int]
+from pipeline.cluster.dbscan_grid import (
+    SIDE_FRACTION,
+    Grid,
+    IntArray,
+    Pairs,
+    expand_runs,
+    fine_lower_bound,
+    neighbour_pairs,
+)
 
-#: Cell side below ``eps / 3`` by a margin far above rounding, so "sure" pairs are within eps.
-_SIDE_FRACTION = (1.0 - 1e-9) / 3.0
-#: Blocks a little over eps, so that points within eps are at most one block apart.
-_BLOCK_FRACTION = 1.0 + 1e-9
-#: Above this ``min_samples`` the exact counts use ball queries (k-NN rows would be too wide).
-_KNN_MAX = 64
-#: Components of fewer core points than this are linked to their neighbours by a k-NN query.
-_SMALL_COMPONENT = 64
-_LINK_NEIGHBOURS = 16
-#: ... when they hold more than this share of the core points (else the exact pair tests are cheap).
-_SMALL_SHARE = 0.02
+BoolArray = npt.NDArray[np.bool_]
+Int32Array = npt.NDArray[np.int32]
 
-
-def _sure_offsets() -> list[tuple[int, int, int]]:
-    return [
-        (dx, dy, dz) for dx, dy, dz in itertools.product(range(-1, 2), repeat=3)
-        if (abs(dx) + 1) ** 2 + (abs(dy) + 1) ** 2 + (abs(dz) + 1) ** 2 <= 9
-    ]  # fmt: skip
-
-
-def _columns(offsets: list[tuple[int, int, int]]) -> list[Column]:
-    """Offsets grouped into ``(dx, dy, dz_min, dz_max)`` column runs (each run is contiguous)."""
-    runs: dict[tuple[int, int], list[int]] = {}
-    for dx, dy, dz in offsets:
-        runs.setdefault((dx, dy), []).append(dz)
-    out = []
-    for (dx, dy), dzs in sorted(runs.items()):
-        if sorted(dzs) != list(range(min(dzs), max(dzs) + 1)):  # pragma: no cover
-            raise AssertionError("a column of sure offsets is not contiguous")
-        out.append((dx, dy, min(dzs), max(dzs)))
-    return out
-
-
-#: The sure offsets after (0, 0, 0) in lexicographic order, as column runs: each sure pair of
-#: cells is one cell's forward run (the sure relation is symmetric).
-_FORWARD_COLUMNS = _columns([d for d in _sure_offsets() if d > (0, 0, 0)])
+#: Cells of a block (per axis) for the exact pair tests: ``4 * side`` is over ``eps``.
+_BLOCK_CELLS = 4
+#: The smallest components are finished by exact pair tests, up to this many core points or share.
+_EXHAUST_POINTS = 500
+_EXHAUST_SHARE = 0.004
 _FORWARD_BLOCKS = np.array(
     [d for d in itertools.product(range(-1, 2), repeat=3) if d > (0, 0, 0)], dtype=np.int64
 )
@@ -97,59 +83,6 @@ class DbscanResult:
         return int(self.labels.max()) + 1 if self.labels.size else 0
 
 
-class _Grid:
-    """Occupied cells sorted by key (x-major, z fastest), with per-cell counts."""
-
-    def __init__(self, points: FloatArray, side_m: float) -> None:
-        ijk = np.floor((points - points.min(axis=0)) / side_m).astype(np.int64) + 2
-        dims = ijk.max(axis=0) + 3
-        self.strides = (int(dims[1] * dims[2]), int(dims[2]))
-        keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-        self.keys, self.cell_of_point, self.counts = np.unique(
-            keys, return_inverse=True, return_counts=True
-        )
-        self.cell_of_point = self.cell_of_point.reshape(-1)
-
-    def runs(self, column: Column) -> tuple[IntArray, IntArray]:
-        """For every cell, the ``[lo, hi)`` range of the cells of one column run from it."""
-        dx, dy, dz0, dz1 = column
-        n = len(self.keys)
-        if (dx, dy, dz0, dz1) == (0, 0, 1, 1):  # the next cell up, if occupied: the next cell
-            ahead = np.arange(1, n + 1)
-            up = np.append(self.keys[1:] == self.keys[:-1] + 1, False)
-            return ahead, ahead + up
-        base = self.keys + (dx * self.strides[0] + dy * self.strides[1])
-        lo = np.searchsorted(self.keys, base + dz0, side="left")
-        if dz0 == dz1:  # one cell: an exact match
-            found = self.keys[np.minimum(lo, n - 1)] == base + dz0
-            return lo, lo + found
-        hi = np.searchsorted(self.keys, base + dz1, side="right")
-        return lo, hi
-
-
-class _LazyTree:
-    """A k-d tree of all the points, built on first use."""
-
-    def __init__(self, pts: FloatArray) -> None:
-        self.pts = pts
-        self._tree: cKDTree | None = None
-
-    def get(self) -> cKDTree:
-        if self._tree is None:
-            self._tree = cKDTree(self.pts, balanced_tree=False, compact_nodes=False)
-        return self._tree
-
-
-@dataclass
-class _CoreFlags:
-    core: npt.NDArray[np.bool_]
-    #: Points whose neighbours were counted exactly, and (k-NN path) their rows of neighbours.
-    unsure: IntArray
-    knn: tuple[FloatArray, IntArray] | None
-    #: Each cell's sure neighbours that come after it, as ``[lo, hi)`` runs of cells.
-    forward_runs: list[tuple[IntArray, IntArray]]
-
-
 def dbscan(
     points: npt.ArrayLike, *, eps_m: float = 0.1, min_samples: int = 10, workers: int = -1
 ) -> DbscanResult:
@@ -164,7 +97,7 @@ def dbscan(
     min_samples : int, default=10
         Points (including the point itself) within ``eps_m`` for a core point (the paper's 10).
     workers : int, default=-1
-        Threads for the exact neighbour queries (-1: all cores).
+        Accepted for compatibility; unused (the exact tests are vectorised, not threaded).
 
     Returns
     -------
@@ -181,82 +114,85 @@ def dbscan(
     labels = np.full(n, -1, dtype=np.int32)
     if n == 0:
         return DbscanResult(labels, np.zeros(0, dtype=bool))
-    if not np.all(np.isfinite(pts)):
+    if not np.isfinite(pts.sum()) and not np.all(np.isfinite(pts)):
         raise ValueError("points must be finite (drop NaN rows first)")
 
-    grid = _Grid(pts, eps_m * _SIDE_FRACTION)
-    tree = _LazyTree(pts)
-    flags = _core_mask(pts, grid, tree, eps_m, min_samples, workers)
-    core = flags.core
-    core_idx = np.flatnonzero(core)
-    if core_idx.size == 0:
-        return DbscanResult(labels, core)
+    grid = Grid(pts, eps_m * SIDE_FRACTION)
+    slots = grid.forward_slots()
+    core, pairs = _core_mask(grid, slots, eps_m, min_samples)
+    core_in = np.empty(n, dtype=bool)
+    core_in[grid.order] = core
+    if not core.any():
+        return DbscanResult(labels, core_in)
 
-    component = _connect(pts, grid, tree, flags, eps_m, workers)  # -1 for non-core points
-    border = np.flatnonzero(~core)
-    if border.size:
-        nearest = _nearest_core(pts, core_idx, flags, border, eps_m, workers)
-        hit = nearest >= 0
-        component[border[hit]] = component[nearest[hit]]
+    comp = _connect(grid, slots, core, pairs, eps_m)  # per cell, -1 without core points
+    border, nearest = _nearest_core(grid, core, pairs)
+    border_comp = comp[grid.cell[nearest]]
 
-    assigned = component >= 0
-    uniq, first = np.unique(component[assigned], return_index=True)
-    remap = np.empty(len(uniq), dtype=np.int32)
-    remap[np.argsort(first)] = np.arange(len(uniq), dtype=np.int32)
-    labels[assigned] = remap[np.searchsorted(uniq, component[assigned])]
-    return DbscanResult(labels, core)
+    # Number the clusters by their first point in the input order: per cell its first core point,
+    # per cluster its first cell's or border point.
+    cell_first = np.minimum.reduceat(np.where(core, grid.order, n), grid.start[:-1])
+    has = comp >= 0
+    first = np.full(grid.n, n, dtype=np.int64)
+    np.minimum.at(first, comp[has], cell_first[has])
+    np.minimum.at(first, border_comp, grid.order[border])
+    used = np.flatnonzero(first < n)
+    remap = np.full(grid.n + 1, -1, dtype=np.int32)
+    remap[used[np.argsort(first[used])]] = np.arange(len(used), dtype=np.int32)
+    point_label = np.where(core, remap[comp][grid.cell], -1)
+    point_label[border] = remap[border_comp]
+    labels[grid.order] = point_label
+    return DbscanResult(labels, core_in)
 
 
 def _core_mask(
-    pts: FloatArray, grid: _Grid, tree: _LazyTree, eps_m: float, min_samples: int, workers: int
-) -> _CoreFlags:
-    # Lower bound: the cell's own count, its forward runs' counts (prefix sums) and, by symmetry,
-    # the counts of the cells whose forward runs hold it (range additions, as difference arrays).
-    n_cells = len(grid.keys)
-    counts = grid.counts.astype(np.float64)
-    cum = np.concatenate([[0], np.cumsum(grid.counts)])
-    lower = grid.counts.astype(np.int64)
-    diff = np.zeros(n_cells + 1)
-    forward = []
-    for column in _FORWARD_COLUMNS:
-        lo, hi = grid.runs(column)
-        lower += cum[hi] - cum[lo]
-        diff += np.bincount(lo, weights=counts, minlength=n_cells + 1)
-        diff -= np.bincount(hi, weights=counts, minlength=n_cells + 1)
-        forward.append((lo, hi))
-    lower += np.rint(np.cumsum(diff[:n_cells])).astype(np.int64)
-    core = (lower >= min_samples)[grid.cell_of_point]
-    unsure = np.flatnonzero(~core)
-    flags = _CoreFlags(core, unsure, None, forward)
-    if unsure.size == 0:
-        return flags
-    if min_samples <= _KNN_MAX:
-        dist, idx = _knn(tree.get(), pts[unsure], min_samples, eps_m, workers)
-        core[unsure] = dist[:, -1] <= eps_m
-        flags.knn = (dist, idx)
-    else:
-        counts = tree.get().query_ball_point(
-            pts[unsure], r=eps_m, return_length=True, workers=workers
-        )
-        core[unsure] = np.asarray(counts) >= min_samples
-    return flags
+    grid: Grid, slots: IntArray, eps_m: float, min_samples: int
+) -> tuple[BoolArray, Pairs]:
+    """Core flags of the sorted points, and the pairs within eps that the exact counts found
+    (``(i, j, distance)``, every neighbour of every point that was counted exactly)."""
+    # Lower bound per cell: its count, its forward slots' counts and, by symmetry, the counts of
+    # the cells whose forward slots hold it.
+    counts = grid.counts
+    lower = counts.copy()
+    weights = counts.astype(np.float64)
+    back = np.zeros(grid.n + 1)
+    for row in slots:
+        lower += grid.padded_counts[row]
+        back += np.bincount(row, weights=weights, minlength=grid.n + 1)
+    lower += np.rint(back[: grid.n]).astype(np.int64)
+    unsure_cells = np.flatnonzero(lower < min_samples)
+    core = np.repeat(lower >= min_samples, counts)
+    empty: Pairs = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    if unsure_cells.size == 0:
+        return core, empty
+    owner, unsure = expand_runs(grid.start[unsure_cells], grid.start[unsure_cells + 1])
+    fine = fine_lower_bound(grid, unsure_cells, owner, unsure)
+    core[unsure] = fine >= min_samples
+    exact = unsure[fine < min_samples]
+    if exact.size == 0:
+        return core, empty
+    return core, _exact_counts(grid, core, exact, eps_m, min_samples)
 
 
-def _knn(
-    tree: cKDTree, queries: FloatArray, k: int, eps_m: float, workers: int
-) -> tuple[FloatArray, IntArray]:
-    """(M, k) distances and indices of the nearest points within (just over) ``eps_m``, nearest
-    first; missing neighbours have distance inf and index ``tree.n``. ``cKDTree``'s bound is
-    strict, so it is raised a hair and callers compare with ``<= eps_m`` themselves."""
-    dist, idx = tree.query(queries, k=k, distance_upper_bound=eps_m * (1 + 1e-9), workers=workers)
-    return dist.reshape(len(queries), k), idx.reshape(len(queries), k)
+def _exact_counts(
+    grid: Grid, core: BoolArray, idx: IntArray, eps_m: float, min_samples: int
+) -> Pairs:
+    """Sets ``core[idx]`` from exact neighbour counts; returns every pair within eps of them."""
+    i, j, d = neighbour_pairs(grid, idx, eps_m)
+    core[idx] = np.bincount(i, minlength=len(idx)) >= min_samples
+    return idx[i], j, d
 
 
-def _components(n_nodes: int, edges_a: IntArray, edges_b: IntArray) -> IntArray:
-    graph = coo_matrix(
-        (np.ones(len(edges_a), dtype=np.int8), (edges_a, edges_b)), shape=(n_nodes, n_nodes)
-    ).tocsr()
+def _components(n_nodes: int, indptr: Int32Array, indices: Int32Array) -> IntArray:
+    data = np.ones(len(indices))
+    graph = csr_matrix((data, indices, indptr), shape=(n_nodes, n_nodes))
     return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def _edge_components(n_nodes: int, a: IntArray, b: IntArray) -> IntArray:
+    order = np.argsort(a, kind="stable")
+    indptr = np.searchsorted(a[order], np.arange(n_nodes + 1)).astype(np.int32)
+    return _components(n_nodes, indptr, b[order].astype(np.int32))
 
 
 def _merge(comp: IntArray, a: IntArray, b: IntArray) -> IntArray:
@@ -267,85 +203,91 @@ def _merge(comp: IntArray, a: IntArray, b: IntArray) -> IntArray:
     a, b = a[differ], b[differ]
     ids, inverse = np.unique(np.concatenate([a, b]), return_inverse=True)
     inverse = inverse.reshape(-1)
-    merged = _components(len(ids), inverse[: len(a)], inverse[len(a) :])
+    merged = _edge_components(len(ids), inverse[: len(a)], inverse[len(a) :])
     # Each merged group is named after its smallest component id.
     first = np.full(int(merged.max()) + 1, np.iinfo(np.int64).max)
     np.minimum.at(first, merged, ids)
     lookup = np.arange(int(comp.max()) + 1)
     lookup[ids] = first[merged]
-    return lookup[comp]
+    return np.where(comp >= 0, lookup[comp], -1)
 
 
-def _expand_runs(lo: IntArray, hi: IntArray) -> tuple[IntArray, IntArray]:
-    """Pairs ``(i, j)`` for every ``j`` in ``[lo[i], hi[i])``."""
-    length = np.maximum(hi - lo, 0)
-    total = int(length.sum())
-    starts = np.cumsum(length) - length
-    step = np.arange(total, dtype=np.int64) - np.repeat(starts, length)
-    return np.repeat(np.arange(len(lo)), length), np.repeat(lo, length) + step
-
-
-def _connect(
-    pts: FloatArray, grid: _Grid, tree: _LazyTree, flags: _CoreFlags, eps_m: float, workers: int
-) -> IntArray:
-    """Component id of every core point (-1 for the others)."""
-    core = flags.core
+def _connect(grid: Grid, slots: IntArray, core: BoolArray, pairs: Pairs, eps_m: float) -> IntArray:
+    """Component id of every cell that holds core points (-1 for the others)."""
+    has_core = np.zeros(grid.n + 1, dtype=bool)
+    has_core[grid.cell[core]] = True
+    # 1. Sure neighbours are joined without a distance test. Runs of core cells one above the other
+    # are joined first (segments); the other slots give edges between segments, less those that
+    # repeat the previous slot's or the cell below's.
+    n = grid.n
+    inside = has_core[:n]
+    up = inside & has_core[slots[0]]
+    seg_start = np.ones(n, dtype=bool)
+    seg_start[1:] = ~up[:-1]
+    seg = np.cumsum(seg_start) - 1
+    n_seg = int(seg[-1]) + 1
+    seg_of = np.append(seg, n_seg)
+    target = seg_of[slots[1:]]  # (8, cells)
+    keep = inside & has_core[slots[1:]]
+    repeat = np.zeros_like(keep)
+    repeat[:, 1:] = keep[:, :-1] & ~seg_start[1:] & (target[:, 1:] == target[:, :-1])
+    for row in (1, 2, 5, 6):  # the 2nd and 3rd cells of the two 3-cell runs
+        repeat[row] |= keep[row - 1] & (target[row] == target[row - 1])
+    keep &= ~repeat
+    keep_t = keep.T
+    indptr = np.zeros(n_seg + 1, dtype=np.int32)
+    per_seg = np.bincount(seg, weights=keep_t.sum(axis=1), minlength=n_seg)
+    np.cumsum(per_seg.astype(np.int32), out=indptr[1:])
+    comp = _components(n_seg, indptr, target.T[keep_t].astype(np.int32))[seg]
+    comp[~inside] = -1
+    # 2. So are the core pairs that the exact counts found.
+    i, j, _ = pairs
+    both = core[i] & core[j]
+    comp = _merge(comp, comp[grid.cell[i[both]]], comp[grid.cell[j[both]]])
+    # The smallest components, up to a budget of points, are finished exactly: every pair within
+    # eps of their points is tested (most are specks that no sure neighbour reaches).
     core_idx = np.flatnonzero(core)
-    has_core = np.bincount(grid.cell_of_point[core_idx], minlength=len(grid.keys)) > 0
-    # 1. Sure neighbours are joined without a distance test.
-    src, dst = [], []
-    for lo, hi in flags.forward_runs:
-        a, b = _expand_runs(lo, hi)
-        keep = has_core[a] & has_core[b]
-        src.append(a[keep])
-        dst.append(b[keep])
-    comp_of_cell = _components(len(grid.keys), np.concatenate(src), np.concatenate(dst))
-    comp = comp_of_cell[grid.cell_of_point[core_idx]]
-    out = np.full(len(pts), -1, dtype=np.int64)
-    out[core_idx] = comp
-
-    # 2. So are the core neighbours that the exact counts found (true edges), which joins up the
-    # sparse spots that sure neighbours leave in pieces.
-    if flags.knn is not None:
-        dist, idx = flags.knn
-        rows = np.flatnonzero(core[flags.unsure])
-        dist, idx = dist[rows], idx[rows]
-        target = np.append(out, -1)[idx]
-        ok = (dist <= eps_m) & (target >= 0)
-        comp = _merge(comp, np.broadcast_to(out[flags.unsure[rows]][:, None], ok.shape)[ok],
-                      target[ok])  # fmt: skip
-        out[core_idx] = comp
-    # Small components left over are linked to their nearest core neighbours the same way.
-    small = core_idx[np.bincount(comp)[comp] < _SMALL_COMPONENT]
-    if small.size > _SMALL_SHARE * len(core_idx):
-        dist, idx = _knn(tree.get(), pts[small], _LINK_NEIGHBOURS, eps_m, workers)
-        target = np.append(out, -1)[idx]
-        ok = (dist <= eps_m) & (target >= 0)
-        comp = _merge(comp, np.broadcast_to(out[small][:, None], ok.shape)[ok], target[ok])
-
-    # 3. Blocks of side eps: a core pair within eps is in the same or adjacent blocks. Only blocks
-    # that see two components (in themselves or next to them) need exact pair tests.
-    frontier = _frontier(pts[core_idx], comp, eps_m)
+    point_comp = comp[grid.cell[core_idx]]
+    sizes = np.bincount(point_comp)
+    by_size = np.argsort(sizes, kind="stable")
+    budget = max(_EXHAUST_POINTS, _EXHAUST_SHARE * len(core_idx))
+    small = np.zeros(len(sizes), dtype=bool)
+    small[by_size[np.cumsum(sizes[by_size]) <= budget]] = True
+    exhaust = core_idx[small[point_comp]]
+    if exhaust.size:
+        k, j, _ = neighbour_pairs(grid, exhaust, eps_m)
+        ok = core[j]
+        comp = _merge(comp, comp[grid.cell[exhaust[k[ok]]]], comp[grid.cell[j[ok]]])
+    # 3. Blocks of 4 x 4 x 4 cells: a core pair within eps is in the same or adjacent blocks. Pairs
+    # with a point of a finished component were tested; of the others only blocks that see two
+    # components (in themselves or next to them) need exact pair tests.
+    open_cells = has_core[: grid.n].copy()
+    open_cells[grid.cell[exhaust]] = False
+    frontier = _frontier(grid, np.where(open_cells, comp, -1))
     if frontier.size:
-        pairs = cKDTree(pts[core_idx[frontier]]).query_pairs(eps_m, output_type="ndarray")
-        if len(pairs):
-            comp = _merge(comp, comp[frontier[pairs[:, 0]]], comp[frontier[pairs[:, 1]]])
-    out[core_idx] = comp
-    return out
+        frontier = frontier[core[frontier]]
+        found = cKDTree(grid.points(frontier)).query_pairs(eps_m, output_type="ndarray")
+        if len(found):
+            cell = grid.cell[frontier]
+            comp = _merge(comp, comp[cell[found[:, 0]]], comp[cell[found[:, 1]]])
+    return comp
 
 
-def _frontier(core_pts: FloatArray, comp: IntArray, eps_m: float) -> IntArray:
-    """Indices (into ``core_pts``) of the core points in blocks that see two components."""
-    ijk = np.floor((core_pts - core_pts.min(axis=0)) / (eps_m * _BLOCK_FRACTION)).astype(np.int64)
-    ijk += 1
-    dims = ijk.max(axis=0) + 2
+def _frontier(grid: Grid, comp: IntArray) -> IntArray:
+    """The (sorted) points of the cells with core points in blocks that see two components."""
+    cells = np.flatnonzero(comp >= 0)
+    if cells.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    ijk = grid.ijk(cells) // _BLOCK_CELLS
+    dims = grid.dims // _BLOCK_CELLS + 2  # a free block above each axis: offsets never wrap
     block = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    n_comp = int(comp.max()) + 1
+    cell_comp = comp[cells]
+    n_comp = int(cell_comp.max()) + 1
     if (int(block.max()) + 1) * n_comp >= 1 << 62:  # pragma: no cover  (a huge, fragmented map)
-        _, comp = np.unique(comp, return_inverse=True)
-        comp = comp.reshape(-1).astype(np.int64)
-        n_comp = int(comp.max()) + 1
-    pair = np.unique(block * n_comp + comp)
+        _, cell_comp = np.unique(cell_comp, return_inverse=True)
+        cell_comp = cell_comp.reshape(-1).astype(np.int64)
+        n_comp = int(cell_comp.max()) + 1
+    pair = np.unique(block * n_comp + cell_comp)
     keys, first, per_block = np.unique(pair // n_comp, return_index=True, return_counts=True)
     single = pair[first] % n_comp
     mixed = per_block > 1
@@ -362,30 +304,19 @@ def _frontier(core_pts: FloatArray, comp: IntArray, eps_m: float) -> IntArray:
         flagged[other[differ]] = True
     if not np.any(flagged):
         return np.zeros(0, dtype=np.int64)
-    return np.flatnonzero(flagged[np.searchsorted(keys, block)])
+    hot = cells[flagged[np.searchsorted(keys, block)]]
+    return expand_runs(grid.start[hot], grid.start[hot + 1])[1]
 
 
-def _nearest_core(
-    pts: FloatArray,
-    core_idx: IntArray,
-    flags: _CoreFlags,
-    border: IntArray,
-    eps_m: float,
-    workers: int,
-) -> IntArray:
-    """Index of the nearest core point within ``eps_m`` of each of ``border`` (-1: none)."""
-    if flags.knn is not None:
-        # Non-core points have fewer than k neighbours within eps, so their k-NN rows hold all of
-        # them, nearest first (and every non-core point was counted exactly).
-        dist, idx = flags.knn
-        rows = np.searchsorted(flags.unsure, border)
-        dist, idx = dist[rows], idx[rows]
-        ok = (dist <= eps_m) & np.append(flags.core, False)[idx]
-        first = np.argmax(ok, axis=1)
-        at = np.arange(len(border))
-        return np.where(ok[at, first], idx[at, first], -1)
-    dist, nearest = cKDTree(pts[core_idx]).query(
-        pts[border], k=1, distance_upper_bound=eps_m * (1 + 1e-9), workers=workers
-    )
-    hit = dist <= eps_m
-    return np.where(hit, core_idx[np.minimum(nearest, len(core_idx) - 1)], -1)
+def _nearest_core(grid: Grid, core: BoolArray, pairs: Pairs) -> tuple[IntArray, IntArray]:
+    """The non-core points within eps of a core point and their nearest core points (ties: the
+    lowest input index). Every non-core point was counted exactly: ``pairs`` lists all its
+    neighbours."""
+    i, j, d = pairs
+    keep = ~core[i] & core[j]
+    i, j, d = i[keep], j[keep], d[keep]
+    order = np.lexsort((grid.order[j], d, i))
+    i, j, d = i[order], j[order], d[order]
+    first = np.ones(len(i), dtype=bool)
+    first[1:] = i[1:] != i[:-1]
+    return i[first], j[first]
