@@ -278,7 +278,7 @@ def test_fast_path_is_identical_to_the_general_path(
 
 
 def test_random_cases_exercise_ties_and_cell_edges() -> None:
-    ties = band = 0
+    ties = band = pairs = 0
     for seed in range(40):
         pts, camera, config = random_case(seed)
         kept = general_only(pts, camera, config)
@@ -288,6 +288,8 @@ def test_random_cases_exercise_ties_and_cell_edges() -> None:
             h, w, camera["fx_px"], camera["fy_px"], camera["cx_px"], camera["cy_px"], config, w
         )
         band += len(grid.band)
+        pairs += int(np.count_nonzero(grid.entries > grid.pair_offset - 1))
+    assert pairs > 1000  # row neighbours of one cell, reduced per frame to their smaller key
     assert ties > 50  # the mirrored clouds tie a lot
     assert band > 100  # rays on or near cell edges, binned from their points
 
@@ -381,3 +383,62 @@ def test_fast_path_on_tiny_and_empty_clouds(monkeypatch: pytest.MonkeyPatch) -> 
     np.testing.assert_array_equal(sparsify_indices(tiny, config=config, **camera), expected)
     nothing = np.full((2, 3, 3), np.nan, dtype=np.float32)
     assert len(sparsify(nothing, config=config, **camera)) == 0
+
+
+def test_fast_path_cells_with_more_than_255_slots(monkeypatch: pytest.MonkeyPatch) -> None:
+    # One cell for the whole frame (thousands of entries) of two depths: ties everywhere. The
+    # first-slot search must not wrap around in 8 bits (it once picked a later tied pixel).
+    depth = np.random.default_rng(0).choice([3.0, 3.5], size=(60, 80))
+    camera = {"fx_px": 40.0, "fy_px": 40.0, "cx_px": 39.5, "cy_px": 29.5}
+    pts = camera_cloud(depth, 40.0, 40.0, 39.5, 29.5)
+    config = SparsifyConfig(n_lines=1, n_azimuth_bins=1)
+    grid = sparsify_module._ray_grid(60, 80, 40.0, 40.0, 39.5, 29.5, config, 80)
+    assert max(len(table.countdown) for table in grid.tables) > 255
+    expected = general_only(pts, camera, config)
+    forbid(monkeypatch, "_select_general")
+    np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
+
+
+@pytest.mark.parametrize("seed", range(0, 40, 3))
+def test_cell_entries_cover_each_cell_by_row_pairs_in_pixel_order(seed: int) -> None:
+    pts, camera, config = random_case(seed)
+    h, w = pts.shape[:2]
+    grid = sparsify_module._ray_grid(
+        h, w, camera["fx_px"], camera["fy_px"], camera["cx_px"], camera["cy_px"], config, w
+    )
+    n, mask = grid.n_pixels, grid.pair_offset - 1
+    owner = np.full(n, -1)
+    for table in grid.tables:
+        for i in range(table.entries.shape[1]):
+            cell = grid.cells[table.start + i]
+            entries = table.entries[:, i][table.entries[:, i] != n]  # the sentinel pads
+            first = entries & mask
+            assert np.all(np.diff(first) > 0)  # sorted by first pixel, no repeats
+            pair = entries > mask
+            assert np.all(first[pair] % w != w - 1)  # a pair never leaves its image row
+            pixels = np.concatenate([first, first[pair] + 1])
+            assert np.all((owner[pixels] == -1) | (owner[pixels] == cell))
+            owner[pixels] = cell
+    assert not np.any(owner[grid.band] >= 0)  # band pixels are binned per frame
+    assert np.count_nonzero(owner >= 0) + len(grid.band) <= n
+
+
+def test_fast_path_on_a_720p_frame_with_ties_nan_and_origin(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rng = np.random.default_rng(11)
+    depth = np.round(rng.uniform(2, 15, (720, 1280)), 1)  # 0.1 m steps: many equal ranges
+    depth = np.minimum(depth, depth[:, ::-1])  # mirrored about cx = 639.5: exact ties
+    u = rng.random(depth.shape)
+    depth[u < 0.3] = np.nan
+    depth[(u >= 0.3) & (u < 0.31)] = 0.0  # points at the origin, also as a pair's first pixel
+    depth[(u >= 0.31) & (u < 0.315)] = np.inf
+    camera = {"fx_px": 528.0, "fy_px": 528.0, "cx_px": 639.5, "cy_px": 373.0}
+    pts = camera_cloud(depth, 528.0, 528.0, 639.5, 373.0)
+    configs = (SparsifyConfig(), SparsifyConfig(max_range_m=8.0), SparsifyConfig(max_range_m=1e-30))
+    for config in configs:
+        expected = general_only(pts, camera, config)
+        with monkeypatch.context() as patch:
+            forbid(patch, "_select_general")
+            np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
+    assert len(expected) == 0  # max_range_m ** 2 rounds to 0 in float32: nothing in range

@@ -16,8 +16,10 @@ Fast path. A stereo cloud is organized, ``(H, W, 3)``, and back-projected throug
 so every point lies on its pixel's ray ``(1, (cx - u) / fx, (cy - v) / fy)``: its elevation and
 azimuth depend on the pixel, not on the depth. Given the full intrinsics (``fx_px``, ``fy_px``,
 ``cx_px``, ``cy_px``) and a float32 organized cloud, the cell of every pixel is worked out once per
-(image size, intrinsics, config) and cached, as padded tables of the pixels of each cell; a frame
-then costs its squared ranges, one gather of them through the tables and column-wise minima.
+(image size, intrinsics, config) and cached, as padded tables of the entries of each cell: its
+pixels, mostly in pairs of row neighbours; a frame then costs its squared ranges, the smaller one
+of every two row neighbours, one gather of them through the tables and column-wise minima (the
+first pixel with the least range of a pair is found afterwards, for the winners only).
 Pixels whose ray lies within ``2 * RAY_TOLERANCE_RAD`` of a cell edge (0.4 % of a ZED 2 720p
 frame) are binned from their point every frame, like the general path does; every other point
 within :data:`RAY_TOLERANCE_RAD` of its ray lands in its ray's cell either way. So the output is

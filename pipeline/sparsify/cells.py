@@ -16,7 +16,7 @@ import numpy.typing as npt
 # ~1e-7 rad of round-off, so a point placed exactly on an edge would otherwise flicker out.
 EDGE_TOLERANCE_RAD = 1e-6
 
-# Rows per chunk of the squared-range loop (384 KiB of float32 squares).
+# Rows per chunk of the squared-range loop (384 KiB of float32 coordinates).
 _CHUNK_ROWS = 32_768
 
 
@@ -128,22 +128,30 @@ def _squared_range(
     """``(x*x + y*y) + z*z`` per row, in the cloud's precision (at least float32).
 
     Elementwise IEEE operations (each correctly rounded, no fused multiply-add), so a row gets
-    the same value whichever path, chunk or subset computes it. NaN or infinite coordinates give
-    NaN or inf; so does an overflow (|coordinate| > 1.8e19 m in float32): such points are skipped.
-    Works in chunks of :data:`_CHUNK_ROWS` rows, so that the squares stay in cache.
+    the same value whichever path, chunk or subset computes it (but for the sign of a NaN, which
+    no caller looks at). NaN or infinite coordinates give NaN or inf; so does an overflow
+    (|coordinate| > 1.8e19 m in float32): such points are skipped. Works in chunks of
+    :data:`_CHUNK_ROWS` rows, so that they stay in cache; ``np.square`` of a column (strided)
+    is vectorised by numpy, unlike a sum of two strided columns.
     """
     dtype = np.promote_types(flat.dtype, np.float32)
     n = len(flat)
     s = np.empty(n, dtype=dtype) if out is None else out
-    squares = np.empty((min(n, _CHUNK_ROWS), 3), dtype=dtype)
+    square = np.empty(min(n, _CHUNK_ROWS), dtype=dtype)
     with np.errstate(over="ignore"):
         for start in range(0, n, _CHUNK_ROWS):
-            rows = slice(start, min(start + _CHUNK_ROWS, n))
-            q = np.multiply(flat[rows], flat[rows], out=squares[: rows.stop - start], dtype=dtype)
-            chunk = s[rows]
-            np.add(q[:, 0], q[:, 1], out=chunk)
-            chunk += q[:, 2]
+            rows = flat[start : start + _CHUNK_ROWS]
+            _add_squares(rows, s[start : start + len(rows)], square[: len(rows)])
     return s
+
+
+def _add_squares(
+    rows: npt.NDArray[np.floating], s: npt.NDArray[np.floating], square: npt.NDArray[np.floating]
+) -> None:
+    """``s = (x*x + y*y) + z*z`` of ``rows``, with ``square`` (as long) as scratch."""
+    np.square(rows[:, 0], out=s, dtype=s.dtype)
+    s += np.square(rows[:, 1], out=square, dtype=s.dtype)
+    s += np.square(rows[:, 2], out=square, dtype=s.dtype)
 
 
 def _squared_range_limit(config: SparsifyConfig, dtype: np.dtype) -> np.floating | None:
