@@ -6,6 +6,7 @@ the gizmo reports view coordinates, converted back in float64 (:class:`labeler.g
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -98,23 +99,35 @@ class DrawTool:
             if box is None:
                 self._s.view.notify("No box", "press 'Draw box' first", kind="error")
                 return None
-            version = self._s.state.labels_version
-            row = self._s.commit(
-                "Added a tree",
-                lambda s: review.draw_cluster(
-                    s, data_dir=self._s.scene.settings.data_dir, cluster_set_id=self._s.state.run_id,
-                    box=box, actor_id=self._s.actor.user_id, actor_role=self._s.actor.role,
-                    labels_version=version,
-                ),
-                seen={}, labels_version=version,
-                body=lambda row: f"cluster {row.id} with {row.point_count} points",
-            )  # fmt: skip
-            if row is None:
-                return None
-            self.box = None
-            self._s.view.show_draw_box(None)
-            self._s.select(row.id)
-            return row.id
+            settings = self._s.scene.settings
+            row_id = self._add_tree(
+                lambda s, **who: review.draw_cluster(s, data_dir=settings.data_dir, box=box, **who)
+            )
+            if row_id is not None:
+                self.box = None
+                self._s.view.show_draw_box(None)
+                self._s.select(row_id)
+            return row_id
+
+    def _add_tree(self, call: Callable[..., Any]) -> int | None:
+        """Commit ``call(session, cluster_set_id=, actor_id=, actor_role=, labels_version=)``
+        (a service that makes a cluster) as "Added a tree"; the new cluster's id, None if the
+        commit failed. The caller holds the lock."""
+        version = self._s.state.labels_version
+        who = {
+            "cluster_set_id": self._s.state.run_id,
+            "actor_id": self._s.actor.user_id,
+            "actor_role": self._s.actor.role,
+            "labels_version": version,
+        }
+        row = self._s.commit(
+            "Added a tree",
+            lambda s: call(s, **who),
+            seen={},
+            labels_version=version,
+            body=lambda row: f"cluster {row.id} with {row.point_count} points",
+        )
+        return None if row is None else int(row.id)
 
     def select_rectangle(
         self, camera: CameraView, lo: tuple[float, float], hi: tuple[float, float]
@@ -141,6 +154,7 @@ class DrawTool:
             return len(inside)
 
     def add_tree_from_selection(self) -> int | None:
+        """Create a cluster from the points of the last rectangle selection."""
         with self._s.lock:
             idx = self.rect
             if idx is None:
@@ -148,23 +162,17 @@ class DrawTool:
                     "No selection", "shift-drag a rectangle over points first", kind="error"
                 )
                 return None
-            version = self._s.state.labels_version
-            row = self._s.commit(
-                "Added a tree",
-                lambda s: review.draw_cluster_from_points(
-                    s, data_dir=self._s.scene.settings.data_dir, cluster_set_id=self._s.state.run_id,
-                    point_indices=idx, actor_id=self._s.actor.user_id, actor_role=self._s.actor.role,
-                    labels_version=version,
-                ),
-                seen={}, labels_version=version,
-                body=lambda row: f"cluster {row.id} with {row.point_count} points",
-            )  # fmt: skip
-            if row is None:
-                return None
-            self.rect = None
-            self._s.view.show_cloud(RECT_NODE, None)
-            self._s.select(row.id)
-            return row.id
+            settings = self._s.scene.settings
+            row_id = self._add_tree(
+                lambda s, **who: review.draw_cluster_from_points(
+                    s, data_dir=settings.data_dir, point_indices=idx, **who
+                )
+            )
+            if row_id is not None:
+                self.rect = None
+                self._s.view.show_cloud(RECT_NODE, None)
+                self._s.select(row_id)
+            return row_id
 
     def show(self) -> None:
         box = self.box

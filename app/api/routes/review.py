@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, status
 from pydantic import BaseModel, Field, model_validator
+from sqlmodel import Session
 
 from app.api.deps import AnnotatorUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
@@ -16,7 +18,9 @@ from app.models import (
     ReviewProgress,
     Role,
     SequencePublic,
+    User,
 )
+from app.runtime import Runtime
 from app.services import review as review_service
 from app.services.review import HistoryStep
 
@@ -168,11 +172,7 @@ def undo(
     sequence_id: int, user: AnnotatorUser, session: SessionDep, runtime: RuntimeDep
 ) -> HistoryStepPublic:
     """Undo your latest review edit on the sequence (409 when someone else changed it since)."""
-    step = review_service.undo(
-        session, data_dir=runtime.settings.data_dir, user_id=user.id or 0,
-        sequence_id=sequence_id, actor_role=Role(user.role),
-    )  # fmt: skip
-    return _step(step)
+    return _history_step(review_service.undo, sequence_id, user, session, runtime)
 
 
 @router.post("/sequences/{sequence_id}/review/redo")
@@ -180,7 +180,14 @@ def redo(
     sequence_id: int, user: AnnotatorUser, session: SessionDep, runtime: RuntimeDep
 ) -> HistoryStepPublic:
     """Redo the review edit you undid last on the sequence."""
-    step = review_service.redo(
+    return _history_step(review_service.redo, sequence_id, user, session, runtime)
+
+
+def _history_step(
+    call: Callable[..., Any], sequence_id: int, user: User, session: Session, runtime: Runtime
+) -> HistoryStepPublic:
+    """``review_service.undo`` or ``redo`` for ``user`` on the sequence, as the reply."""
+    step = call(
         session, data_dir=runtime.settings.data_dir, user_id=user.id or 0,
         sequence_id=sequence_id, actor_role=Role(user.role),
     )  # fmt: skip
