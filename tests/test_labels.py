@@ -320,16 +320,16 @@ EVERY_BOX = LabelConfig(max_range_m=math.inf, min_points_inside=0)
 
 def sorts(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """Records every full-frame sort (the general path) of :func:`frame_labels`."""
-    import pipeline.labels as labels_module
+    import pipeline.box_counts as counts_module
 
     calls: list[int] = []
-    original = labels_module._sorted_by_x
+    original = counts_module.sorted_by_x
 
     def spy(points: np.ndarray) -> np.ndarray:
         calls.append(1)
         return original(points)
 
-    monkeypatch.setattr(labels_module, "_sorted_by_x", spy)
+    monkeypatch.setattr(counts_module, "sorted_by_x", spy)
     return calls
 
 
