@@ -31,7 +31,9 @@ Each step registers against a map made from the previous refined frames, so a re
 is inherited by the frames after it: refinement sharpens a map only where a frame registers more
 accurately than the odometry drifts between frames. On the simulator's default drift (1.6 cm RMS)
 with its 640 x 360 stereo noise it does not: the refined trajectory ends 0.46 m off and the map
-blurs (``benchmarks/refine.py``, docs/benchmarks.md), so it is an option, off by default.
+blurs (``benchmarks/refine.py``, docs/benchmarks.md), nor at five times that drift; one noisy stereo
+frame registers 3-8x less accurately than that odometry moves between overlapping frames (measured
+in docs/benchmarks.md). So it is an option, off by default, for odometries that drift much more.
 
 The result is deterministic: frames are processed in order, and each ICP pose is rounded to
 1e-9 (metres, rotation entries) so that the summation order of Open3D's threaded reductions
