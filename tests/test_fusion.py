@@ -209,7 +209,7 @@ def test_tsdf_updates_the_surface_block_for_a_wide_truncation() -> None:
 
 
 def test_tsdf_range_limit_and_empty_frames() -> None:
-    far = _organized(np.full((60, 80), 7.0))  # beyond the 6 m default range
+    far = _organized(np.full((60, 80), 7.0))  # beyond the 4.5 m default range
     poses = np.tile(np.eye(4), (2, 1, 1))
     fused = fuse_frames(_loader([far, far]), poses, config=FusionConfig(method="tsdf"))
     assert len(fused.points) == 0 and fused.frames_used == 0

@@ -65,7 +65,7 @@ class FuseParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     voxel_m: float = Field(default=0.015, gt=0, le=1.0)
-    max_range_m: float = Field(default=6.0, gt=0, le=100.0)
+    max_range_m: float = Field(default=4.5, gt=0, le=100.0)
     min_range_m: float = Field(default=0.3, ge=0)
     min_observations: int = Field(default=2, ge=1)
     weighting: str = Field(default="inverse_variance", pattern="^(uniform|inverse_variance)$")

@@ -48,10 +48,13 @@ class FusionConfig:
     ----------
     voxel_m : float, default=0.015
         Voxel edge, metres.
-    max_range_m : float, default=6.0
+    max_range_m : float, default=4.5
         Points farther than this from the camera, measured in the horizontal plane, are ignored
         (stereo noise grows with the square of range: at 6 m a 720p ZED 2 point scatters by
-        some 0.17 m, at 10 m by 0.5 m).
+        some 0.17 m, at 10 m by 0.5 m; the paper finds stereo clustering accurate to about
+        3-4 m). A shorter range also means each surface is mapped from the frames of a shorter
+        stretch of the walk, so less odometry drift smears it: on the simulated full plots 4.5 m
+        halves the label error of 6 m (docs/benchmarks.md, "Detection quality").
     min_range_m : float, default=0.3
         Points nearer than this are ignored.
     min_observations : int, default=2
@@ -90,7 +93,7 @@ class FusionConfig:
     """
 
     voxel_m: float = 0.015
-    max_range_m: float = 6.0
+    max_range_m: float = 4.5
     min_range_m: float = 0.3
     min_observations: int = 2
     weighting: Weighting = "inverse_variance"
