@@ -83,9 +83,7 @@ class DbscanResult:
         return int(self.labels.max()) + 1 if self.labels.size else 0
 
 
-def dbscan(
-    points: npt.ArrayLike, *, eps_m: float = 0.1, min_samples: int = 10, workers: int = -1
-) -> DbscanResult:
+def dbscan(points: npt.ArrayLike, *, eps_m: float = 0.1, min_samples: int = 10) -> DbscanResult:
     """Cluster (N, 3) points with DBSCAN.
 
     Parameters
@@ -96,8 +94,6 @@ def dbscan(
         Neighbourhood radius (the paper's 0.1 m).
     min_samples : int, default=10
         Points (including the point itself) within ``eps_m`` for a core point (the paper's 10).
-    workers : int, default=-1
-        Accepted for compatibility; unused (the exact tests are vectorised, not threaded).
 
     Returns
     -------
