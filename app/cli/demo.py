@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import errno
 import os
-from collections.abc import Callable
+import socket
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+from tqdm import tqdm
 
 from app.cli.common import open_runtime
 from app.db.engine import session_scope
@@ -16,6 +21,8 @@ from app.services import sequences as sequence_service
 from app.services import users as user_service
 from app.services.errors import NotFound
 from app.services.passwords import generate_password
+from app.services.storage import ProgressCallback
+from app.settings import get_settings
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence
 
 DEMO_ADMIN = "admin"
@@ -26,6 +33,49 @@ DEMO_SIM = SimConfig(
     camera=CameraIntrinsics().resized(640, 360),
     frame_stride=5,
 )
+
+
+class PortInUse(RuntimeError):
+    """The demo's port is taken (another instance, or another program)."""
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Raise :class:`PortInUse` naming the port (and how to pick another) when it cannot be bound.
+
+    Checked before any work, so a second ``make demo`` next to a running server changes nothing
+    (no new admin password, no new run).
+    """
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        # uvicorn binds with SO_REUSEADDR too: a port in TIME_WAIT is free for it, a listener is not.
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+                raise PortInUse(
+                    f"port {port} on {host} is already in use (is another Arborist server "
+                    f"running?). Stop it, or pick another port: ARBORIST_PORT=8081 make demo "
+                    f"(or arborist demo --port 8081)"
+                ) from exc
+            raise
+
+
+@contextmanager
+def _phase_bar(say: Callable[[str], None], desc: str) -> Iterator[ProgressCallback]:
+    """Say ``desc`` and show a progress bar (on a terminal) for the frames of that phase."""
+    say(f"{desc}...")
+    bar = tqdm(total=0, unit="frame", desc=f"  {desc}", disable=None, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield progress
+    finally:
+        bar.close()
 
 
 def prepare_admin(runtime: Runtime) -> tuple[str, str]:
@@ -65,28 +115,33 @@ def prepare_plot(runtime: Runtime, say: Callable[[str], None], sim: SimConfig = 
         try:
             if sequence is None:
                 if not (folder / "poses.txt").is_file():
-                    say("simulating a forest walk (a minute or two)...")
-                    generate_sequence(folder, sim, overwrite=True, workers=os.cpu_count() or 1)
-                say("ingesting...")
-                sequence = ingest.ingest_sequence(
+                    with _phase_bar(say, "simulating a forest walk (a minute or two)") as bar:
+                        generate_sequence(
+                            folder, sim, overwrite=True, workers=os.cpu_count() or 1,
+                            on_progress=bar,
+                        )  # fmt: skip
+                with _phase_bar(say, "ingesting") as bar:
+                    sequence = ingest.ingest_sequence(
+                        session,
+                        sequences_dir=settings.sequences_dir,
+                        data_dir=settings.data_dir,
+                        path=folder,
+                        name=DEMO_SEQUENCE,
+                        description="Simulated walk between two rows of trees (arborist demo).",
+                        actor_id=None,
+                        executor=executor,
+                        on_progress=bar,
+                    )
+            with _phase_bar(say, "fusing the global map (a few minutes)") as bar:
+                mapping.fuse_sequence(
                     session,
-                    sequences_dir=settings.sequences_dir,
                     data_dir=settings.data_dir,
-                    path=folder,
-                    name=DEMO_SEQUENCE,
-                    description="Simulated walk between two rows of trees (arborist demo).",
+                    sequence_id=sequence.id or 0,
+                    params=mapping.FuseParams(),
                     actor_id=None,
                     executor=executor,
+                    on_progress=bar,
                 )
-            say("fusing the global map...")
-            mapping.fuse_sequence(
-                session,
-                data_dir=settings.data_dir,
-                sequence_id=sequence.id or 0,
-                params=mapping.FuseParams(),
-                actor_id=None,
-                executor=executor,
-            )
             say("clustering...")
             run = clustering.cluster_sequence(
                 session,
@@ -100,8 +155,13 @@ def prepare_plot(runtime: Runtime, say: Callable[[str], None], sim: SimConfig = 
         say(f"demo plot ready: {run.cluster_count} clusters to review")
 
 
-def prepare_demo(say: Callable[[str], None] = print) -> tuple[str, str]:
-    runtime = open_runtime()
+def prepare_demo(
+    say: Callable[[str], None] = print, *, host: str | None = None, port: int | None = None
+) -> tuple[str, str]:
+    """Check the port first (:class:`PortInUse`), then prepare the plot and the admin."""
+    settings = get_settings()
+    check_port_free(host or settings.host, port or settings.port)
+    runtime = open_runtime(settings)
     try:
         prepare_plot(runtime, say)
         return prepare_admin(runtime)

@@ -110,9 +110,12 @@ def demo(
     port: Annotated[int | None, typer.Option(help="Port.")] = None,
 ) -> None:
     """Simulate a plot (first run), ingest, fuse and cluster it; serve it with a fresh admin."""
-    from app.cli.demo import prepare_demo
+    from app.cli.demo import PortInUse, prepare_demo
 
-    username, password = prepare_demo(typer.echo)
+    try:
+        username, password = prepare_demo(typer.echo, host=host, port=port)
+    except PortInUse as exc:
+        fail(str(exc))
     typer.echo("")
     typer.echo("  Arborist demo")
     typer.echo(f"  user:     {username}")
