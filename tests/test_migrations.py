@@ -28,6 +28,9 @@ TABLES = {
     "model_run",
     "audit_event",
     "label_set",
+    "detection_run",
+    "track_run",
+    "evaluation",
 }
 
 

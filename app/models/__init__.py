@@ -17,8 +17,19 @@ from app.models.cluster import (
     ReviewProgress,
 )
 from app.models.common import utcnow
-from app.models.dataset import Dataset, DatasetPublic, ModelRun, ModelRunPublic
+from app.models.dataset import Dataset, DatasetPublic
 from app.models.job import Job, JobCreate, JobPublic, JobStatus
+from app.models.model_run import (
+    DetectionRun,
+    DetectionRunPublic,
+    Evaluation,
+    EvaluationPublic,
+    ModelRun,
+    ModelRunPublic,
+    ModelRunStatus,
+    TrackRun,
+    TrackRunPublic,
+)
 from app.models.sequence import (
     Frame,
     FramePublic,
@@ -43,6 +54,10 @@ __all__ = [
     "ClusterStatus",
     "Dataset",
     "DatasetPublic",
+    "DetectionRun",
+    "DetectionRunPublic",
+    "Evaluation",
+    "EvaluationPublic",
     "Frame",
     "FramePublic",
     "Job",
@@ -53,6 +68,7 @@ __all__ = [
     "LabelSetPublic",
     "ModelRun",
     "ModelRunPublic",
+    "ModelRunStatus",
     "ReviewProgress",
     "Role",
     "Sequence",
@@ -60,6 +76,8 @@ __all__ = [
     "SequencePublic",
     "SequenceStatus",
     "SequenceUpdate",
+    "TrackRun",
+    "TrackRunPublic",
     "User",
     "UserCreate",
     "UserPublic",

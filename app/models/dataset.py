@@ -1,4 +1,4 @@
-"""Exported training sets and trained detectors."""
+"""Exported training sets (trained detectors: ``app.models.model_run``)."""
 
 from __future__ import annotations
 
@@ -44,29 +44,3 @@ class DatasetPublic(DatasetBase):
     label_count: int
     created_at: datetime
 
-
-class ModelRunBase(SQLModel):
-    name: str = Field(min_length=1, max_length=128, schema_extra={"pattern": r"^[A-Za-z0-9_.-]+$"})
-    config: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
-
-
-class ModelRun(ModelRunBase, table=True):
-    """A trained detector. ``checkpoint_path`` is relative to the data directory."""
-
-    __tablename__ = "model_run"
-
-    id: int | None = Field(default=None, primary_key=True)
-    dataset_id: int | None = Field(default=None, foreign_key="dataset.id", ondelete="SET NULL")
-    metrics: dict[str, Any] = Field(default_factory=dict, sa_type=JSONType)
-    checkpoint_path: str | None = Field(default=None, max_length=512)
-    job_id: int | None = Field(default=None, foreign_key="job.id", ondelete="SET NULL")
-    created_by_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
-    created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
-
-
-class ModelRunPublic(ModelRunBase):
-    id: int
-    dataset_id: int | None
-    metrics: dict[str, Any]
-    checkpoint_path: str | None
-    created_at: datetime
