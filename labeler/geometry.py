@@ -14,8 +14,8 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.geometry.boxes import Box3D
+from pipeline.types import FloatArray
 
-F64 = npt.NDArray[np.float64]
 PICK_SLACK_M = 0.25
 
 # Edges of Box3D.corners(): bottom ring, top ring, verticals.
@@ -41,13 +41,13 @@ class ViewFrame:
         return cls((float(centre[0]), float(centre[1]), float(centre[2])))
 
     @property
-    def offset(self) -> F64:
+    def offset(self) -> FloatArray:
         return np.asarray(self.origin, dtype=np.float64)
 
-    def to_view(self, world: npt.ArrayLike) -> F64:
+    def to_view(self, world: npt.ArrayLike) -> FloatArray:
         return np.asarray(world, dtype=np.float64) - self.offset
 
-    def to_world(self, view: npt.ArrayLike) -> F64:
+    def to_world(self, view: npt.ArrayLike) -> FloatArray:
         return np.asarray(view, dtype=np.float64) + self.offset
 
     def box_to_view(self, box: Box3D) -> Box3D:
@@ -191,7 +191,7 @@ class CameraView:
     aspect: float
     look_at: tuple[float, float, float] | None = None
 
-    def project(self, points: npt.ArrayLike) -> tuple[F64, npt.NDArray[np.bool_]]:
+    def project(self, points: npt.ArrayLike) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
         """Normalised image coordinates (0..1, (0, 0) top left) of (N, 3) points, and in-front mask."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         rot = quaternion_matrix(self.wxyz)
@@ -215,7 +215,7 @@ class CameraView:
         return front & (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
 
 
-def quaternion_matrix(wxyz: tuple[float, float, float, float]) -> F64:
+def quaternion_matrix(wxyz: tuple[float, float, float, float]) -> FloatArray:
     """Rotation matrix of a unit quaternion ``(w, x, y, z)``."""
     w, x, y, z = (float(v) for v in wxyz)
     n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0

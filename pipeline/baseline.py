@@ -20,8 +20,8 @@ from pipeline.cluster.dbscan import dbscan
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.ground.ransac import RansacConfig, ransac_ground
+from pipeline.types import ProgressCallback
 
-ProgressCallback = Callable[[int, int], None]
 FrameLoader = Callable[[int], npt.NDArray[np.floating]]
 
 

@@ -14,10 +14,10 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from concurrent.futures import ProcessPoolExecutor as _Pool
 from typing import Protocol, TypeVar
 
+from pipeline.types import ProgressCallback as ProgressCallback  # re-exported for callers
+
 T = TypeVar("T")
 R = TypeVar("R")
-
-ProgressCallback = Callable[[int, int], None]
 
 
 class Executor(Protocol):
@@ -116,6 +116,9 @@ class ProcessPoolExecutor:
         except BaseException:
             for future in pending:
                 future.cancel()
+            # Items already running cannot be cancelled: wait for them, so that nothing writes
+            # after map() returns (the caller may be removing a staging folder they write into).
+            wait([f for f in pending if not f.cancelled()])
             raise
         return results  # type: ignore[return-value]
 

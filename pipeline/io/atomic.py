@@ -1,10 +1,13 @@
-"""Atomic file writing and chunked SHA-256 for :mod:`pipeline.io.arraystore`.
+"""Atomic, durable file writing (the one implementation) and chunked SHA-256.
 
-A file is written to a uniquely named hidden temporary file beside its target
-(:func:`temp_paths`), flushed and fsynced (:func:`create_synced`), then moved into place with
-:func:`os.replace` by the caller; :func:`fsync_dir` then makes the rename itself durable.
-:func:`ensure_dir_synced` creates missing directories durably, and :func:`sha256_of` hashes an
-open file in :data:`CHUNK_BYTES` chunks. See ``docs/storage.md``.
+:func:`write_atomic` writes one whole file: a uniquely named hidden temporary file beside the
+target (:func:`temp_paths`), written, flushed and fsynced (:func:`create_synced`), moved into
+place with :func:`os.replace`, then the directory fsynced (:func:`fsync_dir`) so that the rename
+itself survives a crash. A reader sees the old file or the new one, never a part; on an exception
+the target is untouched and no temporary file is left. :mod:`pipeline.io.arraystore` uses the
+same pieces for its multi-file commits. :func:`ensure_dir_synced` creates missing directories
+durably, and :func:`sha256_of` hashes an open file in :data:`CHUNK_BYTES` chunks. See
+``docs/storage.md``.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import contextlib
 import hashlib
 import os
 import secrets
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
@@ -24,6 +27,7 @@ __all__ = [
     "fsync_dir",
     "sha256_of",
     "temp_paths",
+    "write_atomic",
 ]
 
 CHUNK_BYTES = 1 << 20
@@ -82,3 +86,36 @@ def create_synced(path: Path) -> Iterator[BinaryIO]:
         yield f
         f.flush()
         os.fsync(f.fileno())
+
+
+def write_atomic(path: Path, content: bytes | Callable[[BinaryIO], object]) -> Path:
+    """Write the file ``path`` atomically and durably; returns ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        Target file. Missing parent directories are created (durably); an existing file is
+        replaced only once the new content is complete and on disk.
+    content : bytes or callable
+        The file's bytes, or a function writing them to the open binary file it is handed
+        (e.g. ``lambda f: np.savez(f, **arrays)``).
+
+    Notes
+    -----
+    Steps: a temporary file ``.<name>.<pid>.<random>.tmp`` beside the target is created
+    exclusively, written, flushed and fsynced, renamed onto the target with :func:`os.replace`,
+    and the directory is fsynced. If anything raises, the temporary file is removed and the
+    target keeps its previous content (or stays absent). The new file gets the permissions of
+    ``open(path, "wb")`` (``0o666`` less the umask).
+    """
+    path = Path(path)
+    ensure_dir_synced(path.parent)
+    with temp_paths(path) as (tmp,):
+        with create_synced(tmp) as f:
+            if isinstance(content, bytes | bytearray | memoryview):
+                f.write(content)
+            else:
+                content(f)
+        os.replace(tmp, path)
+    fsync_dir(path.parent)
+    return path

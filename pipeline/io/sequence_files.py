@@ -1,16 +1,15 @@
 """Per-file readers and writers of a sequence folder (layout in :mod:`pipeline.io.sequence_folder`).
 
 Each reader validates one file and raises ``ValueError`` naming the file (and line) and the
-problem; each writer writes atomically (temporary file beside the target, then rename).
+problem; each writer writes atomically and durably (:func:`pipeline.io.atomic.write_atomic`).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
-import os
-import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy.typing as npt
 import yaml
 
 from pipeline.geometry.transforms import poses_to_rows, rows_to_poses
+from pipeline.io.atomic import write_atomic
 from pipeline.io.sequence_records import Calibration, Frame, TreeRecord
 
 CALIBRATION_FILE = "calibration.yaml"
@@ -45,18 +45,6 @@ def frame_path(root: Path, index: int) -> Path:
     return Path(root) / POINTCLOUD_DIR / f"{index:06d}.npz"
 
 
-def _atomic_write(path: Path, write: Any, mode: str = "w") -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as handle:
-            write(handle)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_calibration(root: Path, calibration: Calibration) -> Path:
     """Write ``calibration.yaml`` into ``root``; returns its path."""
     data = {
@@ -69,7 +57,7 @@ def write_calibration(root: Path, calibration: Calibration) -> Path:
         "baseline": float(calibration.baseline_m),
     }
     path = Path(root) / CALIBRATION_FILE
-    _atomic_write(path, lambda f: yaml.safe_dump(data, f, sort_keys=False))
+    write_atomic(path, yaml.safe_dump(data, sort_keys=False).encode())
     return path
 
 
@@ -87,8 +75,7 @@ def write_poses(path: Path, timestamps_s: npt.ArrayLike, poses_c2w: npt.ArrayLik
     """
     rows = poses_to_rows(timestamps_s, poses_c2w)
     text = "".join(" ".join(repr(float(v)) for v in row) + "\n" for row in rows)
-    _atomic_write(Path(path), lambda f: f.write(text))
-    return Path(path)
+    return write_atomic(Path(path), text.encode())
 
 
 def write_trees_csv(path: Path, trees: Sequence[TreeRecord]) -> Path:
@@ -97,19 +84,17 @@ def write_trees_csv(path: Path, trees: Sequence[TreeRecord]) -> Path:
     if len(set(ids)) != len(ids):
         raise ValueError("tree ids must be unique")
 
-    def write(handle: Any) -> None:
-        writer = csv.writer(handle, lineterminator="\n")
-        writer.writerow(TREES_CSV_HEADER)
-        for t in trees:
-            values = (t.x_m, t.y_m, t.dbh_m, t.height_m, t.lean_deg, t.lean_azimuth_deg)
-            writer.writerow([int(t.tree_id), *(repr(float(v)) for v in values)])
-
-    _atomic_write(Path(path), write)
-    return Path(path)
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(TREES_CSV_HEADER)
+    for t in trees:
+        values = (t.x_m, t.y_m, t.dbh_m, t.height_m, t.lean_deg, t.lean_azimuth_deg)
+        writer.writerow([int(t.tree_id), *(repr(float(v)) for v in values)])
+    return write_atomic(Path(path), text.getvalue().encode())
 
 
 def write_frame(path: Path, frame: Frame, *, compress: bool = False) -> Path:
-    """Write one frame as ``.npz`` (atomically: temporary file, then rename).
+    """Write one frame as ``.npz`` (atomically and durably).
 
     Parameters
     ----------
@@ -132,16 +117,14 @@ def write_frame(path: Path, frame: Frame, *, compress: bool = False) -> Path:
         else:
             np.savez(handle, **arrays)
 
-    _atomic_write(Path(path), save, mode="wb")
-    return Path(path)
+    return write_atomic(Path(path), save)
 
 
 def write_metadata(root: Path, metadata: Mapping[str, Any]) -> Path:
     """Write ``sequence.json`` (a JSON object) into ``root``."""
     text = json.dumps(dict(metadata), indent=2, sort_keys=True) + "\n"
     path = Path(root) / METADATA_FILE
-    _atomic_write(path, lambda f: f.write(text))
-    return path
+    return write_atomic(path, text.encode())
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ camera and ``"voxel_mean"`` otherwise. Frames are loaded and prepared through an
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Literal, Protocol
@@ -32,8 +32,8 @@ import numpy.typing as npt
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.geometry.transforms import apply
 from pipeline.mapping import tsdf
+from pipeline.types import ProgressCallback
 
-ProgressCallback = Callable[[int, int], None]
 Weighting = Literal["uniform", "inverse_variance"]
 FusionMethod = Literal["auto", "tsdf", "voxel_mean"]
 _KEY_BITS = 21  # per axis: 2^21 voxels of 2 cm = 42 km

@@ -43,7 +43,6 @@ cannot make two runs differ. Open3D is imported on first use (it costs ~300 MB p
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
@@ -54,15 +53,14 @@ from scipy.spatial.transform import Rotation
 from pipeline.geometry.transforms import check_transform, invert
 from pipeline.mapping.fusion import FrameLoader
 from pipeline.mapping.weighted_voxels import WeightedVoxels
+from pipeline.types import FloatArray, ProgressCallback
 
 if TYPE_CHECKING:
     import open3d as o3d
 
 __all__ = ["RefineConfig", "RefineResult", "refine_poses"]
 
-ProgressCallback = Callable[[int, int], None]
 IcpMethod = Literal["point_to_plane", "point_to_point"]
-FloatArray = npt.NDArray[np.float64]
 
 _MIN_POINTS = 10  # fewer frame or map points than this: no registration
 _TARGET_MARGIN_M = 1.0  # map crop for ICP: max_range_m + this around the predicted camera

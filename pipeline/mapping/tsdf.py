@@ -48,10 +48,11 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.types import FloatArray, ProgressCallback
+
 __all__ = ["PreparedFrame", "TsdfSettings", "extract_surface", "integrate", "prepare_frame",
            "recover_pinhole"]  # fmt: skip
 
-FloatArray = npt.NDArray[np.float64]
 # Our camera frame (x forward, y left, z up) -> optical (x right, y down, z forward).
 CAMERA_TO_OPTICAL = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0],
                               [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])  # fmt: skip
@@ -370,7 +371,7 @@ def integrate(
     poses: FloatArray,
     settings: TsdfSettings,
     run_map: Callable[[Callable[[int], PreparedFrame], Sequence[int]], list[PreparedFrame]],
-    on_progress: Callable[[int, int], None] | None,
+    on_progress: ProgressCallback | None,
     chunk: int,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8] | None, npt.NDArray[np.int32], int]:
     """Prepare frames in chunks (``run_map``), integrate them in order, extract the surface."""

@@ -14,10 +14,10 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.geometry.transforms import apply
+from pipeline.types import FloatArray
 
 __all__ = ["WeightedVoxels", "voxel_keys"]
 
-FloatArray = npt.NDArray[np.float64]
 _KEY_BITS = 21  # per axis: 2^21 voxels of 5 cm = 105 km
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
 

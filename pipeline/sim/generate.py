@@ -14,7 +14,6 @@ frame is reproducible on its own and the output does not depend on the number of
 from __future__ import annotations
 
 import dataclasses
-import os
 import shutil
 import time
 from collections import deque
@@ -29,6 +28,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.io.atomic import write_atomic
 from pipeline.io.sequence_folder import (
     POINTCLOUD_DIR,
     POSES_FILE,
@@ -244,15 +244,12 @@ def image_path(root: Path, side: str, index: int) -> Path:
 
 
 def write_png(path: Path, rgb: npt.NDArray[np.uint8]) -> Path:
-    """Write an RGB (or grey) uint8 image as PNG (OpenCV encoder), atomically."""
+    """Write an RGB (or grey) uint8 image as PNG (OpenCV encoder), atomically and durably."""
     image = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     ok, encoded = cv2.imencode(".png", image)
     if not ok:
         raise ValueError(f"{path}: PNG encoding failed")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(encoded.tobytes())
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, encoded.tobytes())
 
 
 def _software_version() -> str:
