@@ -115,9 +115,14 @@ def test_export_writes_frames_labels_calib_images_and_manifest(
         assert len(written) == len(expected) == 2
         for label, frame_label in zip(written, expected, strict=True):
             assert label.type == "Tree"
+            # Manifest v2: ry = 0 (an upright trunk has no heading), so l is the box's y extent
+            # and w its x extent; the box itself is the same (its corners, to the 0.01 m print).
+            box = frame_label.box
+            assert label.ry == 0.0
+            assert (label.l, label.w, label.h) == pytest.approx((box.dy, box.dx, box.dz), abs=0.01)
             np.testing.assert_allclose(
-                from_kitti(label.kitti_box).as_array()[:6],
-                frame_label.box.as_array()[:6],
+                np.sort(from_kitti(label.kitti_box).corners(), axis=0),
+                np.sort(box.corners(), axis=0),
                 atol=0.01,
             )
     # Manifest: counts per sequence, dropped boxes, split, id ranges.
@@ -132,6 +137,8 @@ def test_export_writes_frames_labels_calib_images_and_manifest(
     totals = {"frames": 5, "labels": 10, "dropped_labels": 2, "images": 2}
     assert data["totals"] == {**totals, "train_frames": 3, "val_frames": 2}
     assert data["software_version"] == "0.1.0"
+    assert data["manifest_version"] == 2
+    assert data["conventions"]["heading"].startswith("ry = 0 on every box")
     assert data["sequences"][1]["source_frames"] == [5, 7]
     assert read_manifest(out) == manifest
     assert (out / "ImageSets" / "train.txt").read_text() == "000000\n000001\n000002\n"

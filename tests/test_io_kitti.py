@@ -155,6 +155,22 @@ def test_label_from_box_ahead() -> None:
     assert flat is not None and flat.bbox == pytest.approx((40.0, 40.0, 60.0, 60.0))  # 20 x 20 px
 
 
+def test_upright_label_has_no_heading() -> None:
+    # A 0.4 m (x) by 0.3 m (y) trunk box 10 m ahead: ry = 0, l = dy = 0.3, w = dx = 0.4.
+    box = Box3D(10.0, 0.0, 0.0, 0.4, 0.3, 2.0)
+    label = label_from_box(box, CAL, WH, upright=True)
+    assert label is not None
+    assert (label.ry, label.l, label.w, label.h) == pytest.approx((0.0, 0.3, 0.4, 2.0))
+    assert (label.x, label.y, label.z) == pytest.approx((0.0, 1.0, 10.0))
+    general = label_from_box(box, CAL, WH)
+    assert general is not None and general.ry == pytest.approx(-math.pi / 2)
+    assert label.bbox == pytest.approx(general.bbox)  # the same box, written another way
+    back = from_kitti(label.kitti_box)
+    np.testing.assert_allclose(np.sort(back.corners(), axis=0), np.sort(box.corners(), axis=0))
+    with pytest.raises(ValueError, match="yaw 0"):
+        label_from_box(Box3D(10.0, 0.0, 0.0, 0.4, 0.3, 2.0, yaw=0.2), CAL, WH, upright=True)
+
+
 def test_label_from_box_truncation_and_invisible_boxes() -> None:
     # Centre 5 m left: u spans -10..10 px, half of it left of the image.
     half_out = label_from_box(Box3D(10.0, 5.0, 0.0, 0.0, 2.0, 2.0), CAL, WH, type="Pine")

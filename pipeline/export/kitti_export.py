@@ -4,7 +4,8 @@ Layout of ``out_dir``::
 
     training/velodyne/NNNNNN.bin   sparse frame, float32 x y z intensity, our camera frame
                                    (x forward, y left, z up = KITTI's velodyne axes)
-    training/label_2/NNNNNN.txt    one line per box, pipeline.io.kitti.label_from_box
+    training/label_2/NNNNNN.txt    one line per box, pipeline.io.kitti.label_from_box (ry = 0:
+                                   an upright trunk has no heading)
     training/calib/NNNNNN.txt      pipeline.io.kitti.calib_from_intrinsics of the sequence
     training/image_2/NNNNNN.png    copy of the left image, when the sequence has one
     ImageSets/train.txt, val.txt   6-digit ids, sorted, one per line
@@ -156,7 +157,9 @@ def _export_frame(job: _FrameJob) -> tuple[int, int]:
     c = job.calibration
     calib = calib_from_intrinsics(c.fx_px, c.fy_px, c.cx_px, c.cy_px, c.baseline_m)
     image_wh = (c.image_width_px, c.image_height_px)
-    lines = [label_from_box(f.box, calib, image_wh, job.class_name) for f in job.labels]
+    lines = [
+        label_from_box(f.box, calib, image_wh, job.class_name, upright=True) for f in job.labels
+    ]
     kept = [line for line in lines if line is not None]
     write_label_file(out / "label_2" / f"{name}.txt", kept)
     write_calib_file(out / "calib" / f"{name}.txt", calib)

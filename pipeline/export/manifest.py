@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 __all__ = [
+    "CONVENTIONS",
     "MANIFEST_VERSION",
     "ExportConfig",
     "ExportManifest",
@@ -24,7 +25,20 @@ __all__ = [
     "val_sequence_names",
 ]
 
-MANIFEST_VERSION = 1
+#: Version 2: ``ry = 0`` on every box, the ``conventions`` entry.
+MANIFEST_VERSION = 2
+
+#: How the labels are written, recorded in every manifest (``conventions``).
+CONVENTIONS: dict[str, str] = {
+    "heading": (
+        "ry = 0 on every box: a tree trunk is an upright cylinder and has no heading; l is the "
+        "box's extent along KITTI x (camera right), w along KITTI z (forward), h vertical"
+    ),
+    "box": (
+        "axis-aligned in the frame's camera frame around the tree's cluster of the global map "
+        "moved into that frame with the frame's pose"
+    ),
+}
 _SPLITS = ("by_sequence", "all_train")
 
 
@@ -146,6 +160,7 @@ class ExportManifest:
         return {
             "format": "kitti_object", "manifest_version": MANIFEST_VERSION,
             "software_version": c.software_version, "parameters": parameters,
+            "conventions": dict(CONVENTIONS),
             "sequences": [s.to_json() for s in self.sequences], "totals": self.totals(),
         }  # fmt: skip
 

@@ -153,6 +153,19 @@ def to_kitti(box: Box3D) -> KittiBox:
     )  # fmt: skip
 
 
+def to_kitti_upright(box: Box3D) -> KittiBox:
+    """KITTI box of an upright box that has no heading (a tree trunk): ``ry = 0``.
+
+    An axis-aligned box (yaw 0) is the same box as one with yaw ``-pi/2`` and ``dx``, ``dy``
+    swapped, whose :func:`to_kitti` has ``ry = 0``: ``l = dy`` (along KITTI x, our -y),
+    ``w = dx`` (along KITTI z, our x), ``h = dz``. ``ValueError`` unless ``box.yaw == 0``.
+    """
+    if box.yaw != 0.0:
+        raise ValueError(f"an upright box without heading has yaw 0, got {box.yaw!r}")
+    turned = Box3D(box.x, box.y, box.z, box.dy, box.dx, box.dz, -math.pi / 2)
+    return to_kitti(turned)
+
+
 def from_kitti(kitti: KittiBox) -> Box3D:
     """Inverse of :func:`to_kitti`."""
     bottom = CAM_TO_KITTI.T @ np.array([kitti.x, kitti.y, kitti.z])

@@ -8,19 +8,17 @@ become labels only through :func:`label_from_box`, which uses the conversions of
 frame, which has KITTI's velodyne axes (x forward, y left, z up), so ``Tr_velo_to_cam`` is the bare
 axis change :data:`~pipeline.geometry.boxes.CAM_TO_KITTI`.
 
-Every reader raises ``ValueError`` naming the file (and line); every writer writes atomically
-(temporary file beside the target, then rename).
+Every reader raises ``ValueError`` naming the file (and line); every writer writes atomically and
+durably (:func:`pipeline.io.atomic.write_atomic`: a temporary file beside the target, fsynced,
+renamed into place, the directory fsynced).
 """
 
 from __future__ import annotations
 
 import math
-import os
-import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +30,9 @@ from pipeline.geometry.boxes import (
     kitti_corners,
     project_box_2d,
     to_kitti,
+    to_kitti_upright,
 )
+from pipeline.io.atomic import write_atomic
 
 __all__ = [
     "CALIB_KEYS",
@@ -64,20 +64,6 @@ CALIB_KEYS: tuple[tuple[str, tuple[int, int]], ...] = (
 )
 # Names used by the KITTI tracking / raw calibration files for the same matrices.
 _CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam", "Tr_imu_velo": "Tr_imu_to_velo"}  # fmt: skip
-
-
-def _write_atomic(path: Path, write: Callable[[IO[Any]], None], mode: str = "w") -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as handle:
-            write(handle)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 @dataclass(frozen=True)
@@ -178,8 +164,8 @@ def parse_label_line(line: str, *, where: str = "label line") -> KittiLabel:
 
 def write_label_file(path: Path, labels: Iterable[KittiLabel]) -> Path:
     """Write a ``label_2`` file, one line per label (an empty file for no objects)."""
-    lines = [format_label_line(label) + "\n" for label in labels]
-    return _write_atomic(Path(path), lambda handle: handle.writelines(lines))
+    text = "".join(format_label_line(label) + "\n" for label in labels)
+    return write_atomic(Path(path), text.encode("utf-8"))
 
 
 def read_label_file(path: Path) -> list[KittiLabel]:
@@ -247,11 +233,11 @@ class KittiCalib:
 def write_calib_file(path: Path, calib: KittiCalib) -> Path:
     """Write a ``calib`` file: ``P0:`` .. ``P3:``, ``R0_rect:``, ``Tr_velo_to_cam:``,
     ``Tr_imu_to_velo:`` lines of 12 / 9 / 12 / 12 row-major values in ``%.12e``."""
-    lines = [
+    text = "".join(
         f"{key}: " + " ".join(f"{v:.12e}" for v in getattr(calib, key).reshape(-1)) + "\n"
         for key, _ in CALIB_KEYS
-    ]
-    return _write_atomic(Path(path), lambda handle: handle.writelines(lines))
+    )
+    return write_atomic(Path(path), text.encode("utf-8"))
 
 
 def read_calib_file(path: Path) -> KittiCalib:
@@ -335,8 +321,7 @@ def write_velodyne(path: Path, points_xyzi: npt.ArrayLike) -> Path:
         raise ValueError(f"points must have shape (N, 4) [x y z intensity], got {pts.shape}")
     if not np.issubdtype(pts.dtype, np.number) or not np.all(np.isfinite(pts)):
         raise ValueError("points must be finite numbers (drop NaN rows before writing)")
-    data = np.ascontiguousarray(pts, dtype="<f4").tobytes()
-    return _write_atomic(Path(path), lambda handle: handle.writelines([data]), mode="wb")
+    return write_atomic(Path(path), np.ascontiguousarray(pts, dtype="<f4").tobytes())
 
 
 def read_velodyne(path: Path) -> npt.NDArray[np.float32]:
@@ -360,10 +345,13 @@ def label_from_box(
     *,
     occluded: int = 0,
     score: float | None = None,
+    upright: bool = False,
 ) -> KittiLabel | None:
     """A KITTI label for a box in our camera frame, with its 2-D box projected through ``P2``.
 
-    The 3-D box goes through :func:`~pipeline.geometry.boxes.to_kitti`; its 8 corners are
+    The 3-D box goes through :func:`~pipeline.geometry.boxes.to_kitti` (or, with ``upright``,
+    :func:`~pipeline.geometry.boxes.to_kitti_upright`: the same box written with ``ry = 0``,
+    ``l = dy``, ``w = dx``, for boxes without a heading such as tree trunks); its 8 corners are
     projected with ``calib.P2`` (corners within 0.1 m of the image plane or behind it are
     skipped). ``bbox`` is that 2-D box clipped to ``[0, W - 1] x [0, H - 1]``; ``truncated`` is the
     fraction of the unclipped 2-D box's area outside the image; ``alpha`` is
@@ -383,6 +371,9 @@ def label_from_box(
     occluded : int, default=0
         KITTI occlusion state; 0 as we do not know occlusion.
     score : float or None, default=None
+    upright : bool, default=False
+        The box has no heading (an upright cylinder: ``box.yaw`` must be 0): write ``ry = 0``.
+        Without it ``ry = -yaw - pi/2``, the KITTI heading of the box's ``dx`` axis.
 
     Returns
     -------
@@ -398,7 +389,7 @@ def label_from_box(
     width, height = image_wh
     if width < 1 or height < 1:
         raise ValueError(f"image_wh must be positive, got {image_wh}")
-    kitti = to_kitti(box)
+    kitti = to_kitti_upright(box) if upright else to_kitti(box)
     corners = kitti_corners(kitti)
     full = project_box_2d(corners, calib.P2)
     clipped = project_box_2d(corners, calib.P2, (width, height))
