@@ -1,4 +1,5 @@
-"""Per-file readers and writers of a sequence folder (layout in :mod:`pipeline.io.sequence_folder`).
+"""Per-file readers and writers of a sequence folder (layout in :mod:`pipeline.io.sequence_folder`),
+and :class:`SequenceFolder`, an opened folder whose frames load lazily through :func:`read_frame`.
 
 Each reader validates one file and raises ``ValueError`` naming the file (and line) and the
 problem; each writer writes atomically and durably (:func:`pipeline.io.atomic.write_atomic`).
@@ -12,6 +13,7 @@ import json
 import math
 import zipfile
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +23,7 @@ import yaml
 
 from pipeline.geometry.transforms import poses_to_rows, rows_to_poses
 from pipeline.io.atomic import write_atomic
-from pipeline.io.sequence_records import Calibration, Frame, TreeRecord
+from pipeline.io.sequence_records import Calibration, Frame, GroundTruth, TreeRecord
 
 CALIBRATION_FILE = "calibration.yaml"
 POSES_FILE = "poses.txt"
@@ -321,3 +323,44 @@ def _validated_frame(
             f"says image_height x image_width = {image_hw[0]} x {image_hw[1]}"
         )
     return frame
+
+
+@dataclass(frozen=True, eq=False)
+class SequenceFolder:
+    """A validated sequence folder (see :mod:`pipeline.io.sequence_folder`); frames load lazily.
+
+    Parameters
+    ----------
+    root : Path
+        Folder path.
+    calibration : Calibration
+        From ``calibration.yaml``.
+    timestamps_s : ndarray of shape (N,), float64
+        Frame timestamps, seconds, strictly increasing.
+    poses : ndarray of shape (N, 4, 4), float64
+        Camera-to-world poses from ``poses.txt``.
+    frame_paths : tuple of Path, length N
+        ``pointcloud/NNNNNN.npz`` files in frame order.
+    ground_truth : GroundTruth or None
+        Present when ``ground_truth/`` holds ``trees.csv`` or ``poses_true.txt``.
+    metadata : dict or None
+        Content of ``sequence.json``.
+    """
+
+    root: Path
+    calibration: Calibration
+    timestamps_s: npt.NDArray[np.float64]
+    poses: npt.NDArray[np.float64]
+    frame_paths: tuple[Path, ...]
+    ground_truth: GroundTruth | None
+    metadata: dict[str, Any] | None
+
+    def __len__(self) -> int:
+        return len(self.frame_paths)
+
+    def load_frame(self, index: int) -> Frame:
+        """Load and validate frame ``index`` (0-based); raises ValueError naming the file."""
+        if not 0 <= index < len(self.frame_paths):
+            raise IndexError(f"frame index {index} out of range 0..{len(self.frame_paths) - 1}")
+        hw = (self.calibration.image_height_px, self.calibration.image_width_px)
+        return read_frame(self.frame_paths[index], image_hw=hw)

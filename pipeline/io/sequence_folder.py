@@ -75,9 +75,9 @@ Modules
 -------
 This module holds the layout (above), :func:`read_sequence_folder` and the public names of the
 format, re-exported from where they are implemented: the records (:class:`Calibration`,
-:class:`TreeRecord`, :class:`Frame`, :class:`GroundTruth`, :class:`SequenceFolder`) in
-:mod:`pipeline.io.sequence_records`, the per-file readers and writers and the file-name constants
-in :mod:`pipeline.io.sequence_files`, and the quaternion and pose-row helpers in
+:class:`TreeRecord`, :class:`Frame`, :class:`GroundTruth`) in :mod:`pipeline.io.sequence_records`,
+the per-file readers and writers, the file-name constants and :class:`SequenceFolder` in
+:mod:`pipeline.io.sequence_files`, and the quaternion and pose-row helpers in
 :mod:`pipeline.geometry.transforms`.
 """
 
@@ -101,6 +101,7 @@ from pipeline.io.sequence_files import (
     POSES_TRUE_FILE,
     TREES_CSV_HEADER,
     TREES_FILE,
+    SequenceFolder,
     frame_path,
     read_calibration,
     read_frame,
@@ -116,7 +117,6 @@ from pipeline.io.sequence_records import (
     Calibration,
     Frame,
     GroundTruth,
-    SequenceFolder,
     TreeRecord,
 )
 

@@ -1,16 +1,15 @@
-"""Records of a sequence folder: calibration, ground-truth trees, frames and the folder itself.
+"""Records of a sequence folder: calibration, ground-truth trees, frames, ground truth.
 
-The on-disk layout and the meaning of every field are described in
-:mod:`pipeline.io.sequence_folder`; the readers and writers live in
-:mod:`pipeline.io.sequence_files`.
+Plain validated values; this module reads and writes no files. The on-disk layout and the meaning
+of every field are described in :mod:`pipeline.io.sequence_folder`; the readers and writers, and
+:class:`~pipeline.io.sequence_files.SequenceFolder` (an opened folder whose frames load lazily),
+live in :mod:`pipeline.io.sequence_files`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -163,46 +162,3 @@ class GroundTruth:
     trees: tuple[TreeRecord, ...] | None
     timestamps_s: npt.NDArray[np.float64] | None
     poses_true: npt.NDArray[np.float64] | None
-
-
-@dataclass(frozen=True, eq=False)
-class SequenceFolder:
-    """A validated sequence folder (see :mod:`pipeline.io.sequence_folder`); frames load lazily.
-
-    Parameters
-    ----------
-    root : Path
-        Folder path.
-    calibration : Calibration
-        From ``calibration.yaml``.
-    timestamps_s : ndarray of shape (N,), float64
-        Frame timestamps, seconds, strictly increasing.
-    poses : ndarray of shape (N, 4, 4), float64
-        Camera-to-world poses from ``poses.txt``.
-    frame_paths : tuple of Path, length N
-        ``pointcloud/NNNNNN.npz`` files in frame order.
-    ground_truth : GroundTruth or None
-        Present when ``ground_truth/`` holds ``trees.csv`` or ``poses_true.txt``.
-    metadata : dict or None
-        Content of ``sequence.json``.
-    """
-
-    root: Path
-    calibration: Calibration
-    timestamps_s: npt.NDArray[np.float64]
-    poses: npt.NDArray[np.float64]
-    frame_paths: tuple[Path, ...]
-    ground_truth: GroundTruth | None
-    metadata: dict[str, Any] | None
-
-    def __len__(self) -> int:
-        return len(self.frame_paths)
-
-    def load_frame(self, index: int) -> Frame:
-        """Load and validate frame ``index`` (0-based); raises ValueError naming the file."""
-        if not 0 <= index < len(self.frame_paths):
-            raise IndexError(f"frame index {index} out of range 0..{len(self.frame_paths) - 1}")
-        from pipeline.io.sequence_files import read_frame  # deferred: that module imports this
-
-        hw = (self.calibration.image_height_px, self.calibration.image_width_px)
-        return read_frame(self.frame_paths[index], image_hw=hw)
