@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sqlalchemy.engine import Engine
@@ -12,6 +11,7 @@ from sqlalchemy.engine import Engine
 from app.db.engine import session_scope
 from app.services import jobs as job_service
 from app.settings import Settings
+from pipeline.types import ProgressCallback
 
 
 class JobCancelled(Exception):
@@ -70,7 +70,7 @@ class JobContext:
         if self._stop.is_set():
             raise JobCancelled("job lost by this worker" if self._lost else "job cancelled")
 
-    def progress_callback(self, start: float = 0.0, end: float = 1.0) -> Callable[[int, int], None]:
+    def progress_callback(self, start: float = 0.0, end: float = 1.0) -> ProgressCallback:
         """A ``(done, total)`` callback mapping onto the fraction range ``[start, end]``."""
 
         def callback(done: int, total: int) -> None:

@@ -1,86 +1,20 @@
-"""Job kinds: name, typed parameters, the role needed to launch, and the handler.
+"""Job kinds, re-exported from :mod:`app.services.job_kinds` where they are defined.
 
-A kind is registered once per process, at start-up (``app.jobs.builtin.register_builtin``), never at
-import time. The handler is named by an import path so that kinds can be listed and validated without
-importing heavy pipeline code.
+Kept so that kind declarations (``app.jobs.builtin``) and the API read ``app.jobs.registry`` as
+before; the definitions sit below, in the services, which validate a job against its kind when it
+is queued.
 """
 
 from __future__ import annotations
 
-import importlib
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from app.services.job_kinds import (
+    Handler,
+    JobKind,
+    NoParams,
+    all_kinds,
+    get_kind,
+    register,
+    unregister,
+)
 
-from pydantic import BaseModel, ConfigDict, ValidationError
-
-from app.models import Role
-from app.services.errors import InvalidInput
-
-if TYPE_CHECKING:
-    from app.jobs.context import JobContext
-
-Handler = Callable[["JobContext", Any], dict[str, Any] | None]
-
-
-class NoParams(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-@dataclass(frozen=True)
-class JobKind:
-    """A kind of job. ``handler`` is ``"package.module:function"`` or a callable."""
-
-    name: str
-    params_model: type[BaseModel]
-    handler: str | Handler
-    required_role: Role = Role.lead
-    description: str = ""
-
-    def validate_params(self, params: dict[str, Any] | None) -> dict[str, Any]:
-        """Validate and normalise parameters; :class:`InvalidInput` with a readable message."""
-        try:
-            model = self.params_model.model_validate(params or {})
-        except ValidationError as exc:
-            problems = "; ".join(
-                f"{'.'.join(str(p) for p in err['loc']) or 'params'}: {err['msg']}"
-                for err in exc.errors()
-            )
-            raise InvalidInput(
-                f"invalid parameters for job kind {self.name!r}: {problems}"
-            ) from exc
-        return model.model_dump(mode="json")
-
-    def resolve_handler(self) -> Handler:
-        if callable(self.handler):
-            return self.handler
-        module_name, _, attr = self.handler.partition(":")
-        func = getattr(importlib.import_module(module_name), attr)
-        if not callable(func):
-            raise TypeError(f"handler {self.handler} of job kind {self.name} is not callable")
-        return func
-
-
-_KINDS: dict[str, JobKind] = {}
-
-
-def register(kind: JobKind, *, replace: bool = False) -> None:
-    if kind.name in _KINDS and not replace and _KINDS[kind.name] != kind:
-        raise ValueError(f"job kind {kind.name!r} is already registered")
-    _KINDS[kind.name] = kind
-
-
-def unregister(name: str) -> None:
-    _KINDS.pop(name, None)
-
-
-def get_kind(name: str) -> JobKind:
-    try:
-        return _KINDS[name]
-    except KeyError:
-        known = ", ".join(sorted(_KINDS)) or "none"
-        raise InvalidInput(f"unknown job kind {name!r} (known: {known})") from None
-
-
-def all_kinds() -> list[JobKind]:
-    return [_KINDS[name] for name in sorted(_KINDS)]
+__all__ = ["Handler", "JobKind", "NoParams", "all_kinds", "get_kind", "register", "unregister"]

@@ -19,10 +19,10 @@ from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
 from app.jobs.context import JobCancelled, JobContext
-from app.jobs.registry import get_kind
 from app.models import Job
 from app.services import jobs as job_service
 from app.services.errors import DomainError
+from app.services.job_kinds import get_kind
 from app.settings import Settings
 
 log = logging.getLogger(__name__)

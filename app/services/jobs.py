@@ -13,10 +13,10 @@ from typing import Any
 from sqlalchemy import update
 from sqlmodel import Session, col, select
 
-from app.jobs.registry import get_kind
 from app.models import Job, JobStatus, Role, utcnow
 from app.services import audit
 from app.services.errors import Conflict, NotFound, PermissionDenied
+from app.services.job_kinds import get_kind
 
 CLAIM_RETRIES = 20
 
