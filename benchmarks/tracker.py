@@ -1,0 +1,372 @@
+"""Benchmark: the tree tracker at 30 trees x 30 detections per frame; targets >= 20,000 frames/s
+on one core and >= 5x a straightforward filterpy implementation of the same tracker.
+
+Steps:
+
+1. A scripted scene: ``--trees`` trees (0.1..0.5 m diameter) 3..14 m in front of a camera that
+   sways in place (yaw +-3 deg, 0.1 m side to side), so every tree stays in its view. Each frame
+   has exactly ``--detections`` detections: every tree is detected with probability 0.9 (noise
+   0.10 m along the view, 0.05 m across, 0.03 m in diameter, camera frame) and the rest are
+   clutter spread over the view.
+2. The BLAS/OpenMP pools are limited to one thread (``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``,
+   ``OPENBLAS_NUM_THREADS`` set to 1 before numpy is imported) and the process is pinned to one
+   CPU.
+3. Ours: :class:`pipeline.tracking.TreeTracker` ``.step`` per frame, detections as (M, 6)
+   arrays. Also timed: :func:`pipeline.tracking.track_sequence` with the detections as
+   :class:`~pipeline.detectors.base.TreeDetection` objects (``objects_frames_per_s``), which
+   adds their conversion to arrays.
+4. The peer: the same tracker written the straightforward way with filterpy: one
+   ``filterpy.kalman.KalmanFilter`` per track (``F = H = I``, ``Q``, ``R`` rotated into the world
+   frame, ``P = R`` at birth), per frame ``predict()`` on each, the field-of-view test per track,
+   the squared Mahalanobis distance of every track/detection pair with ``numpy.linalg.inv`` of
+   each track's ``S``, scipy's Hungarian assignment (``linear_sum_assignment``) under the same
+   chi-square gate and confirmed-first pricing, ``update()`` of each matched filter.
+5. Both must give the same tracks: per frame the same track ids, confirmation and matches, and
+   states equal to 1e-9 m; the tree maps likewise. The script exits non-zero otherwise.
+
+Frame rates are frames per CPU-second of this single-threaded process (``time.process_time``):
+on a shared machine that is what one core delivers (``*_wall`` give wall-clock figures; on an
+idle machine they agree). Each figure is the best of ``--repeats``.
+
+Usage (from the repository root)::
+
+    .venv/bin/python -m benchmarks.tracker [--frames 4000] [--peer-frames 400] [--repeats 3]
+        [--trees 30] [--detections 30] [--seed 0]
+
+The last line of stdout is one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from importlib import metadata  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import numpy.typing as npt  # noqa: E402
+from scipy.optimize import linear_sum_assignment  # noqa: E402
+
+from benchmarks import emit, exit_cleanly_on_sigterm, log, machine_info  # noqa: E402
+from pipeline.detectors.base import TreeDetection  # noqa: E402
+from pipeline.tracking import FieldOfView, TrackerConfig, TreeTracker, track_sequence  # noqa: E402
+
+TARGET_FPS = 20_000
+TARGET_SPEEDUP = 5.0
+FloatArray = npt.NDArray[np.float64]
+
+
+# -- the scene --------------------------------------------------------------------------------
+def scene(
+    n_frames: int, n_trees: int, n_detections: int, seed: int
+) -> tuple[FloatArray, list[FloatArray]]:
+    """Poses (F, 4, 4) and per-frame (M, 6) detections (step 1 of the module docstring)."""
+    rng = np.random.default_rng(seed)
+    bearing = rng.uniform(-0.6, 0.6, n_trees)
+    rng_m = rng.uniform(3.0, 14.0, n_trees)
+    trees = np.column_stack(
+        [rng_m * np.cos(bearing), rng_m * np.sin(bearing), rng.uniform(0.1, 0.5, n_trees)]
+    )
+    poses = np.repeat(np.eye(4)[None], n_frames, axis=0)
+    k = np.arange(n_frames)
+    yaw = np.radians(3.0) * np.sin(2 * np.pi * k / 120)
+    c, s = np.cos(yaw), np.sin(yaw)
+    poses[:, 0, 0], poses[:, 0, 1], poses[:, 1, 0], poses[:, 1, 1] = c, -s, s, c
+    poses[:, 1, 3] = 0.1 * np.sin(2 * np.pi * k / 90)
+    poses[:, 2, 3] = 1.35
+    frames = []
+    for i in range(n_frames):
+        pose = poses[i]
+        world = np.column_stack([trees[:, :2], np.zeros(n_trees)])
+        cam = (world - pose[:3, 3]) @ pose[:3, :3]
+        sel = np.flatnonzero(rng.random(n_trees) < 0.9)[:n_detections]
+        seen = cam[sel]
+        m = len(sel)
+        rows = np.empty((n_detections, 6))
+        rows[:m, 0] = seen[:, 0] + rng.normal(0, 0.10, m)
+        rows[:m, 1] = seen[:, 1] + rng.normal(0, 0.05, m)
+        rows[:m, 2] = seen[:, 2]
+        rows[:m, 3] = np.abs(trees[sel, 2] + rng.normal(0, 0.03, m))
+        clutter = n_detections - m
+        b, r = rng.uniform(-0.8, 0.8, clutter), rng.uniform(1.0, 14.0, clutter)
+        rows[m:, 0], rows[m:, 1] = r * np.cos(b), r * np.sin(b)
+        rows[m:, 2] = -1.35
+        rows[m:, 3] = rng.uniform(0.05, 0.5, clutter)
+        rows[:, 4] = 5.0
+        rows[:, 5] = rng.uniform(0.2, 1.0, n_detections)
+        frames.append(rows)
+    return poses, frames
+
+
+# -- the filterpy peer ------------------------------------------------------------------------
+@dataclass
+class _Track:
+    kf: Any
+    track_id: int
+    hits: int
+    misses: int
+    z_bottom: float
+    height: float
+    score: float
+    first: int
+    last: int
+
+
+class FilterpyTracker:
+    """The same tracker, one filterpy KalmanFilter per track (step 4 of the docstring)."""
+
+    def __init__(self, config: TrackerConfig, fov: FieldOfView) -> None:
+        from filterpy.kalman import KalmanFilter
+
+        self.kalman_filter = KalmanFilter
+        self.cfg, self.fov = config, fov
+        self.q = np.diag(np.square(config.process_sd_m))
+        self.r_cam = np.diag(np.square(config.measurement_sd_m))
+        self.gate = config.gate
+        half = math.radians(fov.horizontal_fov_deg) / 2
+        self.tan_half, self.half_inv_cos = math.tan(half), 0.5 / math.cos(half)
+        self.tracks: list[_Track] = []
+        self.archive: list[_Track] = []
+        self.next_id = 0
+
+    def in_view(self, x: float, y: float, w: float) -> bool:
+        return (
+            x > 0
+            and x * x + y * y <= self.fov.max_range_m**2
+            and abs(y) <= x * self.tan_half + w * self.half_inv_cos
+        )
+
+    def step(self, frame: int, det: FloatArray, pose: FloatArray) -> list[tuple[Any, ...]]:
+        cfg = self.cfg
+        rot, origin = pose[:3, :3], pose[:3, 3]
+        det = np.array(
+            [d for d in det if self.in_view(d[0], d[1], d[3]) and d[5] >= cfg.min_score]
+        ).reshape(-1, 6)
+        world = det[:, :3] @ rot.T + origin
+        zs = [np.array([w[0], w[1], d[3]]) for w, d in zip(world, det, strict=True)]
+        r = self.r_cam.copy()
+        j = rot[:2, :2]
+        r[:2, :2] = j @ self.r_cam[:2, :2] @ j.T
+        for tr in self.tracks:
+            tr.kf.predict()
+        kept = []
+        for tr in self.tracks:
+            x = tr.kf.x[:, 0]
+            cam = rot.T @ (np.array([x[0], x[1], tr.z_bottom]) - origin)
+            if self.in_view(cam[0], cam[1], x[2]):
+                kept.append(tr)
+            elif tr.hits >= cfg.min_hits:
+                self.archive.append(tr)
+        self.tracks = kept
+        matched: set[int] = set()
+        free = list(range(len(zs)))
+        if self.tracks and zs:
+            cost = np.zeros((len(self.tracks), len(zs)))
+            for i, tr in enumerate(self.tracks):
+                s_inv = np.linalg.inv(tr.kf.P + r)
+                x = tr.kf.x[:, 0]
+                for j_, z in enumerate(zs):
+                    y = z - x
+                    cost[i, j_] = y @ s_inv @ y
+            inside = cost <= self.gate
+            priced = cost.copy()
+            if cfg.prefer_confirmed:
+                for i, tr in enumerate(self.tracks):
+                    if tr.hits < cfg.min_hits:
+                        priced[i] += self.gate
+            rows, cols = linear_sum_assignment(np.where(inside, priced, 1e12))
+            used = set()
+            for i, j_ in zip(rows, cols, strict=True):
+                if not inside[i, j_]:
+                    continue
+                tr = self.tracks[i]
+                tr.kf.update(zs[j_], R=r)
+                tr.hits += 1
+                tr.z_bottom += (world[j_, 2] - tr.z_bottom) / tr.hits
+                tr.height += (det[j_, 4] - tr.height) / tr.hits
+                tr.score = det[j_, 5]
+                tr.misses = -1
+                tr.last = frame
+                matched.add(tr.track_id)
+                used.add(j_)
+            free = [j_ for j_ in range(len(zs)) if j_ not in used]
+        kept = []
+        for tr in self.tracks:
+            tr.misses += 1
+            limit = cfg.max_age_frames if tr.hits >= cfg.min_hits else cfg.tentative_max_age_frames
+            if tr.misses >= limit:
+                if tr.hits >= cfg.min_hits:
+                    self.archive.append(tr)
+            else:
+                kept.append(tr)
+        self.tracks = kept
+        for j_ in free:
+            kf = self.kalman_filter(dim_x=3, dim_z=3)
+            kf.x = zs[j_].reshape(3, 1).copy()
+            kf.F, kf.H, kf.Q, kf.P, kf.R = np.eye(3), np.eye(3), self.q.copy(), r.copy(), r.copy()
+            self.tracks.append(
+                _Track(kf, self.next_id, 1, 0, world[j_, 2], det[j_, 4], det[j_, 5], frame, frame)
+            )
+            matched.add(self.next_id)
+            self.next_id += 1
+        out = []
+        for tr in self.tracks:
+            x = tr.kf.x[:, 0]
+            cam = rot.T @ (np.array([x[0], x[1], tr.z_bottom]) - origin)
+            out.append((tr.track_id, tr.hits >= cfg.min_hits, tr.track_id in matched,
+                        *cam, x[2], tr.height, tr.score))  # fmt: skip
+        return out
+
+    def tree_map(self) -> list[tuple[int, float, float, float, float, int]]:
+        confirmed = [t for t in self.archive + self.tracks if t.hits >= self.cfg.min_hits]
+        return sorted(
+            (t.track_id, float(t.kf.x[0, 0]), float(t.kf.x[1, 0]), float(t.kf.x[2, 0]),
+             math.sqrt(t.kf.P[2, 2]), t.hits)
+            for t in confirmed
+        )  # fmt: skip
+
+
+# -- timing -----------------------------------------------------------------------------------
+@dataclass
+class Timing:
+    cpu_s: float
+    wall_s: float
+
+
+def _timed(fn: Any, repeats: int) -> tuple[Timing, Any]:
+    best, out = None, None
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        out = fn()
+        timing = Timing(time.process_time() - c0, time.perf_counter() - w0)
+        if best is None or timing.cpu_s < best.cpu_s:
+            best = timing
+    assert best is not None
+    return best, out
+
+
+def _ours(cfg: TrackerConfig, fov: FieldOfView, poses: FloatArray, frames: list[FloatArray]):
+    tracker = TreeTracker(cfg, fov)
+    out = [tracker.step(k, frames[k], poses[k]) for k in range(len(frames))]
+    return out, tracker.tree_map()
+
+
+def _peer(cfg: TrackerConfig, fov: FieldOfView, poses: FloatArray, frames: list[FloatArray]):
+    tracker = FilterpyTracker(cfg, fov)
+    out = [tracker.step(k, frames[k], poses[k]) for k in range(len(frames))]
+    return out, tracker.tree_map()
+
+
+def _same(ours: Any, peer: Any) -> tuple[bool, str]:
+    frames, tree_map = ours
+    peer_frames, peer_map = peer
+    for k, (a, b) in enumerate(zip(frames, peer_frames, strict=False)):
+        rows = np.array(b, dtype=np.float64).reshape(-1, 9)
+        if a.rows.shape != rows.shape:
+            return False, f"frame {k}: {len(a.rows)} tracks against {len(rows)}"
+        if not np.array_equal(a.rows[:, :3], rows[:, :3]):
+            return False, f"frame {k}: track ids / confirmed / matched differ"
+        if not np.allclose(a.rows[:, 3:], rows[:, 3:], rtol=0, atol=1e-9):
+            return False, f"frame {k}: states differ by {np.abs(a.rows[:, 3:] - rows[:, 3:]).max()}"
+    n = len(peer_frames)
+    if n == len(frames):
+        ours_map = np.column_stack(
+            [tree_map.ids, tree_map.x_m, tree_map.y_m, tree_map.diameter_m,
+             tree_map.diameter_sd_m, tree_map.observations]
+        )  # fmt: skip
+        theirs = np.array(peer_map, dtype=np.float64).reshape(-1, 6)
+        if ours_map.shape != theirs.shape or not np.allclose(ours_map, theirs, atol=1e-9):
+            return False, "tree maps differ"
+    return True, "same tracks"
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    try:
+        import filterpy
+    except ImportError:
+        print("filterpy is not installed: pip install -e '.[bench]'", file=sys.stderr)
+        raise SystemExit(2) from None
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cfg, fov = TrackerConfig(), FieldOfView()
+    n = max(args.frames, args.peer_frames)
+    log(f"scene: {args.trees} trees, {args.detections} detections per frame, {n} frames")
+    poses, frames = scene(n, args.trees, args.detections, args.seed)
+    log("checking that both trackers give the same tracks")
+    peer_check = _peer(cfg, fov, poses[: args.peer_frames], frames[: args.peer_frames])
+    ok, why = _same(_ours(cfg, fov, poses[: args.peer_frames], frames[: args.peer_frames]),
+                    peer_check)  # fmt: skip
+    log(f"agreement over {args.peer_frames} frames: {why}")
+    if not ok:
+        raise SystemExit(f"the trackers disagree: {why}")
+    mean_tracks = float(np.mean([len(f) for f in peer_check[0]]))
+    log(f"timing ours over {args.frames} frames x {args.repeats}")
+    ours_t, ours_out = _timed(
+        lambda: _ours(cfg, fov, poses[: args.frames], frames[: args.frames]), args.repeats
+    )
+    objects = {
+        k: tuple(TreeDetection(*(float(v) for v in row)) for row in frames[k])
+        for k in range(args.frames)
+    }
+    obj_t, _ = _timed(lambda: track_sequence(objects, poses[: args.frames], cfg, fov=fov),
+                      args.repeats)  # fmt: skip
+    log(f"timing filterpy over {args.peer_frames} frames x {args.repeats}")
+    peer_t, _ = _timed(
+        lambda: _peer(cfg, fov, poses[: args.peer_frames], frames[: args.peer_frames]),
+        args.repeats,
+    )
+    fps = args.frames / ours_t.cpu_s
+    peer_fps = args.peer_frames / peer_t.cpu_s
+    speedup = fps / peer_fps
+    return {
+        "benchmark": "tracker",
+        **machine_info(),
+        "threads": "OMP/MKL/OPENBLAS_NUM_THREADS=1, pinned to one CPU",
+        "numpy": np.__version__,
+        "scipy": metadata.version("scipy"),
+        "filterpy": getattr(filterpy, "__version__", metadata.version("filterpy")),
+        "trees": args.trees,
+        "detections_per_frame": args.detections,
+        "mean_live_tracks": round(mean_tracks, 1),
+        "confirmed_trees_in_map": len(ours_out[1]),
+        "frames": args.frames,
+        "peer_frames": args.peer_frames,
+        "same_tracks": ok,
+        "frames_per_s_wall": round(args.frames / ours_t.wall_s, 1),
+        "objects_frames_per_s": round(args.frames / obj_t.cpu_s, 1),
+        "filterpy_frames_per_s_wall": round(args.peer_frames / peer_t.wall_s, 1),
+        "target_fps": TARGET_FPS,
+        "target_speedup": TARGET_SPEEDUP,
+        "meets_targets": fps >= TARGET_FPS and speedup >= TARGET_SPEEDUP,
+        "frames_per_s": round(fps, 1),
+        "filterpy_frames_per_s": round(peer_fps, 1),
+        "speedup": round(speedup, 1),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=4000, help="frames timed for ours")
+    parser.add_argument("--peer-frames", type=int, default=400, help="frames timed for filterpy")
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
+    parser.add_argument("--trees", type=int, default=30, help="trees in view")
+    parser.add_argument("--detections", type=int, default=30, help="detections per frame")
+    parser.add_argument("--seed", type=int, default=0, help="random seed")
+    args = parser.parse_args(argv)
+    if min(args.frames, args.peer_frames, args.repeats, args.trees, args.detections) < 1:
+        parser.error("--frames, --peer-frames, --repeats, --trees, --detections must be >= 1")
+    exit_cleanly_on_sigterm()
+    emit(run(args))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
