@@ -196,14 +196,14 @@ def test_quantised_points_on_cell_boundaries(min_samples: int) -> None:
     _assert_same_clustering(points, 0.06, min_samples)
 
 
-@pytest.mark.parametrize("exhaust_points", [0, 500])
-def test_specks_beside_dense_clusters(monkeypatch: pytest.MonkeyPatch, exhaust_points: int) -> None:
+@pytest.mark.parametrize("shortcuts", [False, True])
+def test_specks_beside_dense_clusters(monkeypatch: pytest.MonkeyPatch, shortcuts: bool) -> None:
     """Dense clumps with small groups of core points around them at about eps: the groups are
-    finished by exact pair tests (or, with no budget for those, by the block frontier)."""
+    joined (or not) by the witness pairs of their cells, with the cell shortcuts or with every
+    neighbour count tested point by point."""
     from pipeline.cluster import dbscan as module
 
-    monkeypatch.setattr(module, "_EXHAUST_POINTS", exhaust_points)
-    monkeypatch.setattr(module, "_EXHAUST_SHARE", 0.0)
+    monkeypatch.setattr(module, "_SHORTCUTS", shortcuts)
     rng = np.random.default_rng(13)
     parts = [rng.normal(centre, 0.02, size=(600, 3)) for centre in ([0, 0, 0], [0.5, 0, 0])]
     for _ in range(40):
@@ -216,17 +216,18 @@ def test_specks_beside_dense_clusters(monkeypatch: pytest.MonkeyPatch, exhaust_p
         _assert_same_clustering(points, 0.1, min_samples)
 
 
-def test_exact_pairs_in_small_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The exact neighbour pairs are tested in chunks; tiny chunks give the same clustering."""
-    from pipeline.cluster import dbscan_grid
+def test_shortcuts_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Dense cells taken as core and cells wholly in reach counted without tests give exactly the
+    labels and core flags of testing every neighbour."""
+    from pipeline.cluster import dbscan as module
 
     rng = np.random.default_rng(14)
     points = np.vstack([rng.normal(0, 0.08, size=(800, 3)), rng.uniform(-0.5, 0.5, (800, 3))])
     expected = dbscan(points, eps_m=0.1, min_samples=8)
-    monkeypatch.setattr(dbscan_grid, "_PAIR_CHUNK", 50)
-    chunked = dbscan(points, eps_m=0.1, min_samples=8)
-    np.testing.assert_array_equal(chunked.labels, expected.labels)
-    np.testing.assert_array_equal(chunked.core, expected.core)
+    monkeypatch.setattr(module, "_SHORTCUTS", False)
+    tested = dbscan(points, eps_m=0.1, min_samples=8)
+    np.testing.assert_array_equal(tested.labels, expected.labels)
+    np.testing.assert_array_equal(tested.core, expected.core)
     _assert_same_clustering(points, 0.1, 8)
 
 
