@@ -54,8 +54,9 @@ _SHORTCUTS = True
 _REACH_MARGIN = 1e-6
 #: Neighbours kept per point of a sparse cell for the border step (at most ``min_samples - 1``).
 _KEPT_NEIGHBOURS = 15
-#: Parts of the connectivity step per thread.
+#: Parts of the connectivity step per thread, and the fewest columns in a part.
 _PARTS_PER_THREAD = 4
+_MIN_PART_COLUMNS = 64
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,7 @@ def dbscan(points: npt.ArrayLike, *, eps_m: float = 0.1, min_samples: int = 10) 
 def _parts(grid: Grid) -> npt.NDArray[np.int64]:
     """Column boundaries of the connectivity step's parts, of about equal point counts."""
     n_cols = len(grid.col_keys)
-    n_parts = max(1, min(numba.get_num_threads() * _PARTS_PER_THREAD, n_cols // 64))
+    n_parts = max(1, min(numba.get_num_threads() * _PARTS_PER_THREAD, n_cols // _MIN_PART_COLUMNS))
     points = np.cumsum(np.diff(grid.start[grid.col_start]))
     cuts = np.searchsorted(points, points[-1] * np.arange(1, n_parts) / n_parts)
     return np.unique(np.concatenate([[0], cuts, [n_cols]])).astype(np.int64)
