@@ -223,20 +223,24 @@ def test_cluster_api(client: TestClient, users: dict[Role, object], tmp_path: Pa
 
 def test_single_frame_baseline(runtime: Runtime, session: Session, tmp_path: Path) -> None:
     from app.services import detection
+    from pipeline.detectors.base import DETECTION_COLUMNS
     from pipeline.io.arraystore import ArrayStore
-    from pipeline.io.layout import detections_key
 
     sequence, _ = simulated_sequence(runtime, session, tmp_path)
     count = detection.run_baseline(
         session, data_dir=runtime.settings.data_dir, sequence_id=sequence.id or 0,
         params=detection.BaselineParams(min_cluster_points=300), actor_id=None,
     )  # fmt: skip
-    stored = ArrayStore(runtime.settings.data_dir / sequence.storage_dir).read(
-        detections_key("baseline")
+    run = detection.latest_detection_run(
+        session, sequence_id=sequence.id or 0, detector=detection.BASELINE
     )
-    assert stored.shape == (count, 9)
+    assert run is not None and run.detection_count == count and run.kind == "baseline"
+    assert run.frames == list(range(sequence.frame_count))
+    stored = ArrayStore(runtime.settings.data_dir / sequence.storage_dir).read(run.array_key)
+    assert stored.shape == (count, len(DETECTION_COLUMNS))
     assert count > 0
     assert set(np.unique(stored[:, 0])) <= set(range(sequence.frame_count))
+    assert np.all(stored[:, 6] >= 300)  # the score is the cluster's point count
 
 
 def test_provided_map_obj_is_used(runtime: Runtime, session: Session, tmp_path: Path) -> None:

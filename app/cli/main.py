@@ -9,7 +9,15 @@ from typing import Annotated
 import typer
 
 from app import __version__
-from app.cli import db_cmd, ingest_cmd, jobs_cmd, pipeline_cmd, simulate_cmd, user_cmd
+from app.cli import (
+    db_cmd,
+    ingest_cmd,
+    jobs_cmd,
+    model_cmd,
+    pipeline_cmd,
+    simulate_cmd,
+    user_cmd,
+)
 from app.cli.common import fail, open_runtime
 
 app = typer.Typer(
@@ -31,6 +39,10 @@ app.command("labels")(pipeline_cmd.labels)
 app.command("sparsify")(pipeline_cmd.sparsify)
 app.command("export")(pipeline_cmd.export)
 app.command("baseline")(pipeline_cmd.baseline)
+app.command("train")(model_cmd.train)
+app.command("detect")(model_cmd.detect)
+app.command("track")(model_cmd.track)
+app.command("evaluate")(model_cmd.evaluate)
 
 
 def _version(value: bool) -> None:

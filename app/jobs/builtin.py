@@ -106,3 +106,32 @@ def register_builtin() -> None:
             description="Ingest a recording (from an import folder) as a new sequence.",
         )
     )
+    _register_learning_kinds()
+
+
+def _register_learning_kinds() -> None:
+    """``model.train``, ``model.detect``, ``map.track``, ``map.evaluate`` (lead role)."""
+    from app.services.detection import DetectJobParams
+    from app.services.evaluation import EvaluateJobParams
+    from app.services.model_runs import TrainSpec
+    from app.services.tracking import TrackJobParams
+
+    for name, params_model, handler, description in (
+        ("model.train", TrainSpec, "train",
+         "Train a tree detector (bev|pointrcnn) on KITTI exports; resumes when re-queued."),
+        ("model.detect", DetectJobParams, "detect",
+         "Run a trained model or the baseline over frames of a sequence (a detection run)."),
+        ("map.track", TrackJobParams, "track",
+         "Track a detection run in the world frame: per-frame tracks and the tree map."),
+        ("map.evaluate", EvaluateJobParams, "evaluate",
+         "Range-binned evaluation of detectors (and their tree maps) against ground truth."),
+    ):  # fmt: skip
+        register(
+            JobKind(
+                name=name,
+                params_model=params_model,
+                handler=f"app.jobs.handlers.models:{handler}",
+                required_role=Role.lead,
+                description=description,
+            )
+        )

@@ -43,4 +43,3 @@ class DatasetPublic(DatasetBase):
     frame_count: int
     label_count: int
     created_at: datetime
-

@@ -19,6 +19,14 @@ Layout::
                                      dx dy dz, yaw (camera frame), frame points inside
         detections/<detector>.npy    float64 M x 9 per-frame detections: frame, x y z, dx dy dz,
                                      yaw (camera frame), score
+        detectionruns/<id>/detections.npy  float64 M x 7, one detection run's rows of
+                                     pipeline.detectors.base.DETECTION_COLUMNS (camera frame)
+        trackruns/<id>/tracks.npy    float64 M x 10 every frame's live tracks: frame, then
+                                     pipeline.tracking.FRAME_TRACK_COLUMNS (camera frame)
+        trackruns/<id>/tree_map.npy  float64 K x 8 tree map, pipeline.tracking.TREE_MAP_COLUMNS:
+                                     id, x, y (world frame), diameter, diameter sd, observations,
+                                     first frame, last frame
+        trackruns/<id>/files/        the tracker's files: tree_map.csv, .geojson, .ply, tracks/
         clustersets/<id>/labels.npy  int32 N, cluster label per map point (-1 = noise)
         trajectory/poses.npy         float64 N x 4 x 4, camera-to-world pose per frame
         trajectory/poses_refined.npy float64 N x 4 x 4, the poses refined by ICP (map.fuse with
@@ -53,9 +61,11 @@ __all__ = [
     "check_frame",
     "clusterset_ground_key",
     "clusterset_labels_key",
+    "detection_run_key",
     "detections_key",
     "frame_key",
     "label_set_key",
+    "track_run_key",
     "validate_key",
     "validate_prefix",
 ]
@@ -127,6 +137,21 @@ def detections_key(detector: str) -> str:
     ):
         raise ValueError(f"detector name must be a plain name, got {detector!r}")
     return f"detections/{detector}"
+
+
+def detection_run_key(run_id: int | np.integer[Any]) -> str:
+    """Key of a detection run's rows: ``"detectionruns/<id>/detections"`` (``id >= 0``)."""
+    return f"detectionruns/{_clusterset_id(run_id)}/detections"
+
+
+TRACK_RUN_PARTS = ("tracks", "tree_map")
+
+
+def track_run_key(run_id: int | np.integer[Any], part: str) -> str:
+    """Key of a tracking run's array: ``"trackruns/<id>/<part>"``, part ``tracks|tree_map``."""
+    if part not in TRACK_RUN_PARTS:
+        raise ValueError(f"unknown track run part {part!r}; expected one of {TRACK_RUN_PARTS}")
+    return f"trackruns/{_clusterset_id(run_id)}/{part}"
 
 
 def _clusterset_id(value: int | np.integer[Any]) -> int:

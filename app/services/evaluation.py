@@ -1,0 +1,217 @@
+"""Evaluation of detectors (and their tree maps) against a sequence's ground truth.
+
+Ground truth is the simulator's when the sequence carries it (``ground_truth/trees.csv`` and
+``poses_true.txt`` copied by ingest; :func:`pipeline.evaluation.truth.frame_truth`, ``"points"``
+method), else the sequence's reviewed labels (the per-frame boxes of its latest label set, the
+paper's own ground truth). Each detector's latest detection run is used (detecting first when
+there is none), on the frames it shares with the truth. The report
+(:mod:`pipeline.evaluation.report`) is written to ``<data_dir>/evaluations/<id>/`` and recorded
+as an :class:`~app.models.Evaluation`; ``out_dir`` gets a copy.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from sqlmodel import Session, col, select
+
+from app.models import Evaluation, Sequence
+from app.services import audit
+from app.services import detection as detection_service
+from app.services import tracking as tracking_service
+from app.services.errors import InvalidInput, NotFound
+from app.services.labeling import latest_label_set
+from app.services.sequences import get_sequence
+from app.services.storage import ProgressCallback, sequence_store, storage_errors
+from pipeline.executor import Executor
+from pipeline.io.layout import label_set_key
+from pipeline.labels import labels_from_array
+
+SIMULATOR = "simulator"
+REVIEWED_LABELS = "reviewed_labels"
+_TRUTH_FILE = "ground_truth/trees.csv"
+
+
+class EvaluateJobParams(BaseModel):
+    """Typed parameters of ``map.evaluate``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sequence_id: int = Field(ge=1)
+    models: list[str] = Field(min_length=1, description="Model names and/or 'baseline'.")
+    track: bool = Field(default=False, description="Also track each detector; score tree maps.")
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Per-frame truth rows ``[x_m, y_m, diameter_m]`` (camera frame) and, from the simulator,
+    the world's trees (rows ``[x_m, y_m, diameter_m]``, world frame); ``source`` names it."""
+
+    source: str
+    frames: dict[int, np.ndarray]
+    world: np.ndarray | None
+
+
+def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> Truth:
+    """The sequence's ground truth (module docstring); :class:`InvalidInput` when it has none."""
+    store = sequence_store(data_dir, sequence)
+    if (store.root / _TRUTH_FILE).is_file():
+        from pipeline.evaluation.truth import frame_truth, world_trees
+
+        try:
+            per_frame = frame_truth(store.root, method="points")
+            world = world_trees(store.root).rows()
+        except ValueError as exc:
+            raise InvalidInput(f"ground truth of {sequence.name!r}: {exc}") from exc
+        return Truth(SIMULATOR, {i: t.trees for i, t in per_frame.items()}, world)
+    label_set = latest_label_set(session, sequence_id=sequence.id or 0)
+    if label_set is None:
+        raise InvalidInput(
+            f"sequence {sequence.name!r} has no ground truth: neither the simulator's "
+            "(ground_truth/trees.csv) nor reviewed labels (run `arborist labels`)"
+        )
+    if not sequence.review_complete:
+        raise InvalidInput(
+            f"sequence {sequence.name!r}: its labels are not reviewed (finish the review, then "
+            "run `arborist labels` again) and it has no simulator ground truth"
+        )
+    with storage_errors():
+        boxes = np.asarray(store.read(label_set_key(label_set.id or 0)))
+    labels = labels_from_array(boxes, n_frames=sequence.frame_count)
+    frames = {
+        i: np.array(
+            [[f.box.x, f.box.y, (f.box.dx + f.box.dy) / 2] for f in found], dtype=np.float64
+        ).reshape(-1, 3)
+        for i, found in enumerate(labels)
+    }
+    return Truth(REVIEWED_LABELS, frames, None)
+
+
+def evaluations_dir(data_dir: Path, evaluation_id: int) -> Path:
+    return data_dir / "evaluations" / str(evaluation_id)
+
+
+def evaluate(
+    session: Session,
+    *,
+    data_dir: Path,
+    sequence_id: int,
+    models: list[str],
+    track: bool = False,
+    actor_id: int | None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
+    job_id: int | None = None,
+    out_dir: Path | None = None,
+) -> Evaluation:
+    """Build, store and record the report (module docstring). Commits."""
+    from pipeline.evaluation.report import build_report, write_report
+
+    if not models or len(set(models)) != len(models):
+        raise InvalidInput("give each detector once (model names or 'baseline')")
+    sequence = get_sequence(session, sequence_id=sequence_id)
+    truth = sequence_truth(session, data_dir=data_dir, sequence=sequence)
+    detections: dict[str, dict[int, Any]] = {}
+    tree_maps: dict[str, Any] = {}
+    for name in models:
+        run = detection_service.latest_detection_run(
+            session, sequence_id=sequence_id, detector=name
+        ) or detection_service.detect(
+            session, data_dir=data_dir, sequence_id=sequence_id, model=name, actor_id=actor_id,
+            executor=executor, on_progress=on_progress, job_id=job_id,
+        )  # fmt: skip
+        found = detection_service.read_detections(data_dir=data_dir, sequence=sequence, run=run)
+        detections[name] = {i: d for i, d in found.items() if i in truth.frames}
+        if track:
+            tree_maps[name] = tracking_service.tracking_result(
+                data_dir=data_dir, sequence=sequence, run=run,
+                params=tracking_service.TrackerParams(),
+            ).tree_map  # fmt: skip
+    if not any(detections.values()):
+        raise InvalidInput(
+            f"the detection runs of {', '.join(models)} share no frame with the ground truth"
+        )
+    try:
+        report = build_report(
+            detections=detections,
+            truth={i: truth.frames[i] for i in sorted(truth.frames)},
+            world_truth=truth.world,
+            tree_maps=tree_maps or None,
+            title=f"{sequence.name} ({truth.source} truth)",
+        )
+    except ValueError as exc:
+        raise InvalidInput(f"evaluation of {sequence.name!r}: {exc}") from exc
+    evaluation = Evaluation(
+        sequence_id=sequence_id,
+        detectors=list(models),
+        track=track,
+        truth_source=truth.source,
+        params={"models": list(models), "track": track},
+        job_id=job_id,
+        created_by_id=actor_id,
+    )
+    session.add(evaluation)
+    session.flush()
+    folder = evaluations_dir(data_dir, evaluation.id or 0)
+    try:
+        written = write_report(folder, report)
+        summary = _summary(folder)
+        if out_dir is not None:
+            shutil.copytree(folder, out_dir, dirs_exist_ok=True)
+    except BaseException:
+        session.rollback()
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    evaluation.report_dir = str(folder.relative_to(data_dir))
+    evaluation.files = sorted(str(Path(p).relative_to(folder)) for p in written)
+    evaluation.summary = summary
+    audit.record(
+        session,
+        user_id=actor_id,
+        action="map.evaluate",
+        object_type="sequence",
+        object_id=sequence_id,
+        after={"detectors": list(models), "track": track, "truth": truth.source},
+    )
+    session.commit()
+    session.refresh(evaluation)
+    return evaluation
+
+
+def _summary(folder: Path) -> dict[str, Any]:
+    import json
+
+    path = folder / "report.json"
+    if not path.is_file():
+        raise InvalidInput(f"the report has no report.json ({folder})")
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
+
+
+def list_evaluations(session: Session, *, sequence_id: int | None = None) -> list[Evaluation]:
+    query = select(Evaluation)
+    if sequence_id is not None:
+        query = query.where(Evaluation.sequence_id == sequence_id)
+    return list(session.exec(query.order_by(col(Evaluation.id).desc())))
+
+
+def get_evaluation(session: Session, *, evaluation_id: int) -> Evaluation:
+    evaluation = session.get(Evaluation, evaluation_id)
+    if evaluation is None:
+        raise NotFound(f"evaluation {evaluation_id} not found")
+    return evaluation
+
+
+def evaluation_file(evaluation: Evaluation, *, data_dir: Path, name: str) -> Path:
+    """One file of the report (a name listed in ``files``); :class:`NotFound` otherwise."""
+    if name not in evaluation.files:
+        raise NotFound(f"evaluation {evaluation.id} has no file {name!r}")
+    path = data_dir / evaluation.report_dir / name
+    if not path.is_file():
+        raise NotFound(f"the file {name!r} of evaluation {evaluation.id} is missing")
+    return path
