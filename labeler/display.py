@@ -1,76 +1,73 @@
 """Per-client display extras of the review view: the ground on a toggle, and full detail.
 
-Both are client-scoped point clouds. Full detail uses the *same* node name as the shared LOD cloud, so
-viser shows it instead of the shared one for this client only ("shadowing"); removing it brings the
-shared cloud back.
+Plain state of one session plus the pure choices behind it; the session shows the clouds. Both
+are client-scoped point clouds. Full detail uses the *same* node name as the shared LOD cloud, so
+viser shows it instead of the shared one for this client only ("shadowing"); removing it brings
+the shared cloud back.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from labeler.scene import GROUND_NODE, MAP_NODE
-from labeler.state import GROUND_COLOR, RunState
-
-if TYPE_CHECKING:
-    from labeler.session import ReviewSession
+from pipeline.types import FloatArray, IntArray, UInt8Array
 
 
+def detail_centre(
+    selected_centre_view: npt.ArrayLike | None, look_at_view: npt.ArrayLike | None
+) -> FloatArray | None:
+    """Where full detail is centred (view coordinates, (3,)): the selected cluster's box centre,
+    else the camera's look-at point, else None (the whole map, within the budget)."""
+    if selected_centre_view is not None:
+        return np.asarray(selected_centre_view, dtype=np.float64)
+    if look_at_view is not None:
+        return np.asarray(look_at_view, dtype=np.float64)
+    return None
+
+
+@dataclass
 class DisplayExtras:
-    """Ground and full-detail state of one session (guarded by the session's lock)."""
+    """Ground and full-detail state of one session (plain state, guarded by the session's lock).
 
-    def __init__(self, session: ReviewSession) -> None:
-        self._s = session
-        self.ground = False
-        self.detail: npt.NDArray[np.int64] | None = None
-        """Map indices shown at full resolution, or None (the shared LOD cloud)."""
-        self._detail_colors: npt.NDArray[np.uint8] | None = None
+    Attributes
+    ----------
+    ground : bool
+        The ground cloud is shown.
+    detail : ndarray of shape (K,), int64, or None
+        Map indices shown at full resolution, or None (the shared LOD cloud).
+    detail_colors : ndarray of shape (K, 3), uint8, or None
+        The colours last sent for the detail cloud.
+    """
+
+    ground: bool = False
+    detail: IntArray | None = None
+    detail_colors: UInt8Array | None = None
 
     def toggle_ground(self) -> bool:
-        with self._s.lock:
-            m = self._s.scene.map
-            self.ground = not self.ground
-            if self.ground:
-                self._s.view.show_cloud(GROUND_NODE, m.points[m.ground_lod], GROUND_COLOR)
-            else:
-                self._s.view.show_cloud(GROUND_NODE, None)
-            return self.ground
+        """Flip the ground toggle; returns whether the ground is now shown."""
+        self.ground = not self.ground
+        return self.ground
 
-    def toggle_detail(self) -> bool:
-        """Full resolution: everything within the budget, else around the selection / view target."""
-        with self._s.lock:
-            m = self._s.scene.map
-            if self.detail is not None:
-                self.detail = self._detail_colors = None
-                self._s.view.show_cloud(MAP_NODE, None)
-                return False
-            info = self._s.selected_info()
-            camera = self._s.view.camera()
-            around = None
-            if info is not None:
-                around = m.frame.to_view(info.box.center)
-            elif camera is not None and camera.look_at is not None:
-                around = np.asarray(camera.look_at, dtype=np.float64)
-            self.detail = m.detail(self._s.scene.settings.viewer_detail_points, around)
-            self._detail_colors = None
-            self.refresh(self._s.state)
-            return True
+    def show_detail(self, indices: IntArray) -> None:
+        """Full detail of ``indices`` from now on (no colours sent yet)."""
+        self.detail, self.detail_colors = indices, None
 
-    def refresh(self, state: RunState) -> None:
-        """Re-send the full-detail cloud when its colours changed (it can be millions of points)."""
-        idx = self.detail
-        if idx is None:
-            return
-        colors = state.colors(idx)
-        if self._detail_colors is None or not np.array_equal(colors, self._detail_colors):
-            self._detail_colors = colors
-            self._s.view.show_cloud(MAP_NODE, self._s.scene.map.points[idx], colors)
+    def hide_detail(self) -> None:
+        self.detail, self.detail_colors = None, None
+
+    def colors_changed(self, colors: UInt8Array) -> bool:
+        """True (and ``colors`` remembered) when the detail cloud's colours differ from those sent.
+
+        The detail cloud can be millions of points: it is re-sent only when this says so.
+        """
+        if self.detail_colors is not None and np.array_equal(colors, self.detail_colors):
+            return False
+        self.detail_colors = colors
+        return True
 
     def reset(self) -> None:
         """The map changed (a new clustering run): drop both."""
-        self.ground, self.detail, self._detail_colors = False, None, None
-        for name in (MAP_NODE, GROUND_NODE):
-            self._s.view.show_cloud(name, None)
+        self.ground, self.detail, self.detail_colors = False, None, None

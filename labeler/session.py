@@ -1,183 +1,32 @@
-"""One browser client's review session: its selection and mode, and every review action it can take.
+"""One browser client's review session: every review action it can take.
 
 Each button of the review GUI (and each hotkey) calls one public method here. A method takes the
-session's lock, calls ``app.services`` with the versions this client was shown, and reports back
-through its :class:`SessionView` only after the service committed (a stale version refreshes the
-scene and says "changed by someone else"). Coordinates: the scene is drawn in view coordinates
-(``MapView.frame``); the draw box is kept, shown in the number inputs and stored in world coordinates.
+session's lock, calls ``app.services`` through :meth:`ClientSession.commit` (in
+:mod:`labeler.client`, with the client's selection, panel and the stale-version handling), and
+shows the result. Drawing a missed tree keeps its state and geometry in :mod:`labeler.drawing`,
+the display toggles theirs in :mod:`labeler.display`; this module shows them and commits.
 """
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal
 
-import numpy as np
-import numpy.typing as npt
-from sqlmodel import Session
-
-from app.db.engine import session_scope
 from app.services import review
-from app.services.errors import Conflict, DomainError
-from labeler.display import DisplayExtras
-from labeler.drawing import DrawTool
-from labeler.geometry import CameraView, pick_box
-from labeler.history import history_lines
-from labeler.scene import SequenceScene
-from labeler.state import ClusterInfo, RunState
-from labeler.view import NO_SELECTION, Actor, Mode, PanelState, SessionView
+from labeler.client import STALE_TITLE, ClientSession
+from labeler.display import detail_centre
+from labeler.drawing import RECT_NODE, check_box_fields, free_points_in_rectangle
+from labeler.geometry import CameraView
+from labeler.scene import GROUND_NODE, MAP_NODE
+from labeler.state import GROUND_COLOR, RECT_COLOR
+from labeler.view import Actor, Mode
 from pipeline.geometry.boxes import Box3D
 
-T = TypeVar("T")
-STALE_TITLE = "Changed by someone else"
+__all__ = ["STALE_TITLE", "Actor", "ReviewSession"]
 
 
-@dataclass
-class _Extras:
-    merge_keep: int | None = None
-    split_parts: int = 2
-
-
-class ReviewSession:
+class ReviewSession(ClientSession):
     """State and actions of one client; thread-safe (viser runs callbacks on a thread pool)."""
-
-    def __init__(self, *, scene: SequenceScene, actor: Actor, view: SessionView) -> None:
-        self.scene = scene
-        self.actor = actor
-        self.view = view
-        self.lock = threading.RLock()
-        """Serialises this client's actions (viser calls handlers on a thread pool)."""
-        self.selected: int | None = None
-        self.mode = Mode.browse
-        self._x = _Extras()
-        self.drawing = DrawTool(self)
-        self.display = DisplayExtras(self)
-        self._closed = False
-
-    # -- reading ------------------------------------------------------------------------------------
-
-    @property
-    def state(self) -> RunState:
-        return self.scene.state
-
-    @property
-    def draw_box(self) -> Box3D | None:
-        """The box being drawn, world coordinates."""
-        return self.drawing.box
-
-    @property
-    def rect_selection(self) -> npt.NDArray[np.int64] | None:
-        return self.drawing.rect
-
-    def selected_info(self) -> ClusterInfo | None:
-        return None if self.selected is None else self.state.clusters.get(self.selected)
-
-    def panel(self) -> PanelState:
-        with self.lock:
-            state = self.state
-            info = self.selected_info()
-            p = state.progress
-            total = p.reviewed + p.remaining
-            text = f"reviewed {p.reviewed} / total {total}"
-            if p.candidate:
-                text += f" ({p.candidate} candidates)"
-            history = [] if info is None else history_lines(self.scene.engine, cluster_id=info.id)
-            return PanelState(
-                selected=info,
-                mode=self.mode,
-                merge_keep=self._x.merge_keep,
-                options=[NO_SELECTION, *(c.describe() for c in state.clusters.values())],
-                progress_text=text,
-                review_complete=p.review_complete,
-                history=history,
-                draw_box=self.drawing.box,
-                rect_points=0 if self.drawing.rect is None else len(self.drawing.rect),
-            )
-
-    def render(self) -> None:
-        """Show the current state (panel, selection box)."""
-        with self.lock:
-            self.view.render(self.panel())
-            info = self.selected_info()
-            self.view.show_selection(
-                None if info is None else self.scene.map.frame.box_to_view(info.box)
-            )
-
-    def scene_changed(self, state: RunState, *, map_changed: bool) -> None:
-        """A committed change (from anyone) reached the scene: re-show what this client sees."""
-        with self.lock:
-            if self._closed:
-                return
-            if map_changed:
-                self._reset_extras()
-            else:
-                self.display.refresh(state)
-            if self.selected is not None and self.selected not in state.clusters:
-                self.selected = None
-            self.render()
-
-    # -- selection ----------------------------------------------------------------------------------
-
-    def select(self, cluster_id: int | None, *, fly: bool = False) -> bool:
-        """Select a cluster (or none). In merge mode, picking a second cluster merges it."""
-        with self.lock:
-            if cluster_id is not None and cluster_id not in self.state.clusters:
-                self.view.notify(
-                    "No such cluster", f"cluster {cluster_id} is not shown", kind="error"
-                )
-                return False
-            if self.mode == Mode.merge and cluster_id is not None:
-                keep = self._x.merge_keep
-                if keep is not None and cluster_id != keep:
-                    return self._merge_into(keep, cluster_id)
-            self.selected = cluster_id
-            info = self.selected_info()
-            if fly and info is not None:
-                self._fly(info)
-            self.render()
-            return True
-
-    def click(self, ray_origin: Any, ray_direction: Any) -> int | None:
-        """Select the cluster whose box the click's ray (view frame) hits first."""
-        with self.lock:
-            ids, boxes = self.state.boxes()
-            if not ids:
-                return None
-            boxes[:, 0:3] = self.scene.map.frame.to_view(boxes[:, 0:3])
-            row = pick_box(boxes, ray_origin, ray_direction)
-            if row is None:
-                return None
-            self.select(ids[row])
-            return ids[row]
-
-    def next_unreviewed(self) -> int | None:
-        return self._step_unreviewed(+1)
-
-    def previous_unreviewed(self) -> int | None:
-        return self._step_unreviewed(-1)
-
-    def _step_unreviewed(self, step: int) -> int | None:
-        with self.lock:
-            ids = self.state.unreviewed()
-            if not ids:
-                self.view.notify("All reviewed", "no proposed clusters are left", kind="info")
-                return None
-            current = self.selected if self.selected is not None else (-1 if step > 0 else 1 << 62)
-            after = [i for i in ids if (i > current if step > 0 else i < current)]
-            target = (
-                (after[0] if step > 0 else after[-1])
-                if after
-                else (ids[0] if step > 0 else ids[-1])
-            )
-            self.select(target, fly=True)
-            return target
-
-    def _fly(self, info: ClusterInfo) -> None:
-        centre = self.scene.map.frame.to_view(info.box.center)
-        size = float(np.linalg.norm(info.box.size))
-        self.view.fly_to(centre, max(4.0, 2.5 * size))
 
     # -- decisions ----------------------------------------------------------------------------------
 
@@ -239,20 +88,6 @@ class ReviewSession:
             self.render()
             return True
 
-    def _merge_into(self, keep_id: int, other_id: int) -> bool:
-        keep, other = self.state.clusters[keep_id], self.state.clusters[other_id]
-        self.mode, self._x.merge_keep = Mode.browse, None
-        self.selected = keep_id
-        return self.commit(
-            f"Merged cluster {other_id} into {keep_id}",
-            lambda s: review.merge_clusters(
-                s, data_dir=self.scene.settings.data_dir, keep_id=keep_id,
-                keep_version=keep.version, other_id=other_id, other_version=other.version,
-                actor_id=self.actor.user_id, actor_role=self.actor.role,
-            ),
-            seen={keep_id: keep.version, other_id: other.version},
-        ) is not None  # fmt: skip
-
     def split(self, parts: int | None = None) -> bool:
         with self.lock:
             info = self._need_selection("split")
@@ -305,119 +140,165 @@ class ReviewSession:
                 seen={},
             ) is not None  # fmt: skip
 
-    # -- drawing (the buttons' handlers; the work is in labeler.drawing) -----------------------------
+    # -- drawing missed trees (state and geometry in labeler.drawing) --------------------------------
 
     def start_draw(self) -> Box3D:
-        return self.drawing.start()
+        """Place a box to draw (world): at the view target, else the selection, else the map centre."""
+        with self.lock:
+            frame, camera, info = self.scene.map.frame, self.view.camera(), self.selected_info()
+            if camera is not None and camera.look_at is not None:
+                centre = frame.to_world(camera.look_at)
+            elif info is not None:
+                centre = info.box.center
+            else:
+                centre = frame.offset
+            box = self.drawing.start(centre)
+            self._show_draw_box()
+            self.view.notify(
+                "Draw box",
+                "move the gizmo or type Box x/y/z/dx/dy/dz, then 'Add tree from box'",
+                kind="info",
+            )
+            return box
 
     def set_draw_box(self, **values: float) -> Box3D | None:
-        return self.drawing.set(**values)
+        """Change the draw box from the number inputs (world; keys x y z dx dy dz)."""
+        with self.lock:
+            if self.drawing.box is None:
+                self.start_draw()
+            check_box_fields(values)
+            numbers = {k: float(v) for k, v in values.items()}
+            try:
+                box = self.drawing.edit(numbers)
+            except ValueError as exc:
+                self.view.notify("Invalid box", str(exc), kind="error")
+                return None
+            self._show_draw_box()
+            return box
 
     def move_draw_box(self, position_view: Any) -> Box3D | None:
-        return self.drawing.move(position_view)
+        """The gizmo moved to ``position_view`` (view coordinates)."""
+        with self.lock:
+            if self.drawing.box is None:
+                return None
+            box = self.drawing.move(self.scene.map.frame.to_world(position_view))
+            self.view.render(self.panel())
+            return box
 
     def cancel_draw(self) -> None:
-        self.drawing.cancel()
+        with self.lock:
+            self.drawing.box = None
+            self.view.show_draw_box(None)
+            self.render()
 
     def add_tree_from_box(self) -> int | None:
-        return self.drawing.add_tree_from_box()
+        """Create a cluster from the free non-ground points inside the draw box."""
+        with self.lock:
+            box = self.drawing.box
+            if box is None:
+                self.view.notify("No box", "press 'Draw box' first", kind="error")
+                return None
+            data_dir = self.scene.settings.data_dir
+            row_id = self._add_tree(
+                lambda s, **who: review.draw_cluster(s, data_dir=data_dir, box=box, **who)
+            )
+            if row_id is not None:
+                self.drawing.box = None
+                self.view.show_draw_box(None)
+                self.select(row_id)
+            return row_id
 
     def select_rectangle(
         self, camera: CameraView, lo: tuple[float, float], hi: tuple[float, float]
     ) -> int:
-        return self.drawing.select_rectangle(camera, lo, hi)
-
-    def add_tree_from_selection(self) -> int | None:
-        return self.drawing.add_tree_from_selection()
-
-    # -- display toggles ----------------------------------------------------------------------------
-
-    def toggle_ground(self) -> bool:
-        return self.display.toggle_ground()
-
-    def full_detail(self) -> bool:
-        return self.display.toggle_detail()
-
-    def close(self) -> None:
-        """The client left: stop taking scene changes."""
+        """Select the free non-ground map points whose projection lies in the screen rectangle."""
         with self.lock:
-            self._closed = True
-        self.scene.remove_listener(self)
-
-    # -- internals ----------------------------------------------------------------------------------
-
-    def _need_selection(self, what: str) -> ClusterInfo | None:
-        info = self.selected_info()
-        if info is None:
-            self.view.notify("No cluster selected", f"select a cluster to {what}", kind="error")
-        return info
-
-    def _reset_extras(self) -> None:
-        self.display.reset()
-        self.drawing.reset()
-        split = self._x.split_parts
-        self._x = _Extras(split_parts=split)
-        self.mode = Mode.browse
-
-    def commit(
-        self,
-        done: str,
-        call: Callable[[Session], T],
-        *,
-        seen: dict[int, int],
-        labels_version: int | None = None,
-        body: Callable[[T], str] | None = None,
-    ) -> T | None:
-        """Run one service call; acknowledge only after it committed. None when it was refused."""
-        try:
-            with session_scope(self.scene.engine) as session:
-                result = call(session)
-        except Conflict as exc:
-            before = self.state
-            state = self.scene.refresh()
-            stale = _is_stale(exc, seen, labels_version, before, state)
-            if stale:
+            m = self.scene.map
+            inside = free_points_in_rectangle(m.points, m.ground, self.state.labels, camera, lo, hi)
+            if self.drawing.select(inside) is None:
+                self.view.show_cloud(RECT_NODE, None)
                 self.view.notify(
-                    STALE_TITLE,
-                    f"{exc.detail} (changed by someone else; the view now shows the current state)",
-                    kind="error",
+                    "Nothing selected", "no free tree points in the rectangle", kind="info"
                 )
             else:
-                self.view.notify("Not possible", exc.detail, kind="error")
-            self._after_change(state)
-            return None
-        except DomainError as exc:
-            self.view.notify("Not possible", exc.detail, kind="error")
-            return None
-        state = self.scene.refresh()
-        self._after_change(state)
-        self.view.notify(done, "" if body is None else body(result), kind="ok")
-        return result
+                self.view.show_cloud(RECT_NODE, m.points[inside], RECT_COLOR)
+                self.view.notify(
+                    "Points selected",
+                    f"{len(inside)} free points; 'Add tree from selection' makes a cluster of them",
+                    kind="info",
+                )
+            self.view.render(self.panel())
+            return len(inside)
 
-    def _after_change(self, state: RunState) -> None:
-        if self.selected is not None and self.selected not in state.clusters:
-            self.selected = None
-        self.display.refresh(state)
-        self.render()
+    def add_tree_from_selection(self) -> int | None:
+        """Create a cluster from the points of the last rectangle selection."""
+        with self.lock:
+            idx = self.drawing.rect
+            if idx is None:
+                self.view.notify(
+                    "No selection", "shift-drag a rectangle over points first", kind="error"
+                )
+                return None
+            data_dir = self.scene.settings.data_dir
+            row_id = self._add_tree(
+                lambda s, **who: review.draw_cluster_from_points(
+                    s, data_dir=data_dir, point_indices=idx, **who
+                )
+            )
+            if row_id is not None:
+                self.drawing.rect = None
+                self.view.show_cloud(RECT_NODE, None)
+                self.select(row_id)
+            return row_id
 
+    def _add_tree(self, call: Callable[..., Any]) -> int | None:
+        """Commit ``call(session, cluster_set_id=, actor_id=, actor_role=, labels_version=)``
+        (a service that makes a cluster) as "Added a tree"; the new cluster's id, None if the
+        commit failed. The caller holds the lock."""
+        version = self.state.labels_version
+        who = {
+            "cluster_set_id": self.state.run_id,
+            "actor_id": self.actor.user_id,
+            "actor_role": self.actor.role,
+            "labels_version": version,
+        }
+        row = self.commit(
+            "Added a tree",
+            lambda s: call(s, **who),
+            seen={},
+            labels_version=version,
+            body=lambda row: f"cluster {row.id} with {row.point_count} points",
+        )
+        return None if row is None else int(row.id)
 
-def _is_stale(
-    exc: Conflict,
-    seen: dict[int, int],
-    labels_version: int | None,
-    before: RunState,
-    after: RunState,
-) -> bool:
-    """True when the conflict is someone else's committed change (not an impossible action)."""
-    current = exc.current or {}
-    cid, version = current.get("id"), current.get("version")
-    if isinstance(cid, int) and cid in seen and version is not None and version != seen[cid]:
-        return True
-    if labels_version is not None and current.get("labels_version") not in (None, labels_version):
-        return True
-    if "by someone else" in exc.detail or "meanwhile" in exc.detail:
-        return True
-    return any(
-        i in before.clusters and (i not in after.clusters or after.clusters[i].version != v)
-        for i, v in seen.items()
-    )
+    def _show_draw_box(self) -> None:
+        box = self.drawing.box
+        self.view.show_draw_box(None if box is None else self.scene.map.frame.box_to_view(box))
+        self.view.render(self.panel())
+
+    # -- display toggles (state in labeler.display) -------------------------------------------------
+
+    def toggle_ground(self) -> bool:
+        with self.lock:
+            m = self.scene.map
+            if self.display.toggle_ground():
+                self.view.show_cloud(GROUND_NODE, m.points[m.ground_lod], GROUND_COLOR)
+            else:
+                self.view.show_cloud(GROUND_NODE, None)
+            return self.display.ground
+
+    def full_detail(self) -> bool:
+        """Full resolution: everything within the budget, else around the selection / view target."""
+        with self.lock:
+            if self.display.detail is not None:
+                self.display.hide_detail()
+                self.view.show_cloud(MAP_NODE, None)
+                return False
+            info, camera, m = self.selected_info(), self.view.camera(), self.scene.map
+            around = detail_centre(
+                None if info is None else m.frame.to_view(info.box.center),
+                None if camera is None else camera.look_at,
+            )
+            self.display.show_detail(m.detail(self.scene.settings.viewer_detail_points, around))
+            self._refresh_detail(self.state)
+            return True
