@@ -17,8 +17,10 @@ from app.api.routes import (
     auth,
     clusters,
     datasets,
+    evaluations,
     health,
     jobs,
+    models,
     review,
     review_view,
     sequences,
@@ -74,7 +76,8 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
     )
     install_error_handlers(app)
     for module in (
-        health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit
+        health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit,
+        models, evaluations,
     ):  # fmt: skip
         app.include_router(module.router)
     _mount_dashboard(app)

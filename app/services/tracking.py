@@ -235,3 +235,10 @@ def tree_map_rows(*, data_dir: Path, sequence: Sequence, run: TrackRun) -> list[
     with storage_errors():
         array = np.asarray(sequence_store(data_dir, sequence).read(run.tree_map_key))
     return [dict(zip(TREE_MAP_COLUMNS, (float(v) for v in row), strict=True)) for row in array]
+
+
+def get_track_run(session: Session, *, run_id: int) -> TrackRun:
+    run = session.get(TrackRun, run_id)
+    if run is None:
+        raise NotFound(f"track run {run_id} not found")
+    return run
