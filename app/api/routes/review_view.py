@@ -32,13 +32,12 @@ from websockets.typing import Subprotocol
 
 from app.api.deps import OptionalUser, connection_user
 from app.services.errors import Conflict, DomainError, NotFound, PermissionDenied
+from labeler.tickets import TICKET_HEADER  # the hub's ticket header: one definition, light
 
 log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["review view"])
 
-TICKET_HEADER = "X-Arborist-Ticket"
-"""Header carrying the hub's single-use ticket on the upstream websocket handshake."""
 SUBPROTOCOL_PREFIX = "viser-v"
 KEYS_SCRIPT = '<script src="/static/js/review-keys.js" defer></script>'
 UPSTREAM_TIMEOUT_S = 30.0
