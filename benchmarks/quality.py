@@ -97,6 +97,8 @@ def print_report(report: QualityReport) -> None:
           f"on unobservable trees: {report.extra}  missed: {report.missed_tree_ids}")  # fmt: skip
     print(f"DBH: MAE {report.dbh_mae_m:.3f} m, bias {report.dbh_bias_m:+.3f} m "
           f"over {report.dbh_count} trees")  # fmt: skip
+    print(f"box bottoms - true ground: p95 {report.bottom_p95_m:.3f} m, max "
+          f"{report.bottom_max_m:.3f} m over {report.bottom_pairs} labels")  # fmt: skip
     print("label error, max |d centre x, y| and |d extent x, y| (m), per range bin:")
     for s in report.bins:
         print(f"  {s['lo_m']:4.0f}-{s['hi_m']:<4.0f} pairs {s['count']:6d}  p50 {s['p50_m']:.3f}  "

@@ -179,6 +179,23 @@ class PointCounter:
         rows = _span(cam.cy - cam.fy * max(rz), cam.cy - cam.fy * min(rz), off.margin_v, height)
         return slice(*rows), slice(*cols)
 
+    def inside(self, box: Box3D) -> FloatArray:
+        """The frame's points inside ``box`` (exactly :meth:`Box3D.contains`), shape (M, 3)."""
+        window = self._window(box)
+        if window is None:
+            by_x = self._sorted()
+            half = box.dx / 2
+            slack = 1e-9 * (1.0 + abs(box.x) + half)
+            lo = int(np.searchsorted(by_x[:, 0], box.x - half - slack, side="left"))
+            hi = int(np.searchsorted(by_x[:, 0], box.x + half + slack, side="right"))
+            cut = by_x[lo:hi]
+        else:
+            rows, cols = window
+            if rows.start >= rows.stop or cols.start >= cols.stop:
+                return np.zeros((0, 3))
+            cut = np.asarray(self._points[rows, cols], dtype=np.float64).reshape(-1, 3)
+        return cut[box.contains(cut)] if len(cut) else np.zeros((0, 3))
+
     def count(self, box: Box3D) -> int:
         window = self._window(box)
         if window is None:

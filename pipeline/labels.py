@@ -8,6 +8,15 @@ out; here it is on (``min_points_inside=1``): a tree out of view or fully occlud
 Boxes whose centre is farther than ``max_range_m`` in the camera's horizontal (x-y) plane, or that
 lie entirely behind the camera, are dropped too.
 
+Boxes stand on the ground. Given the tree's foot (``feet``: the world point of the trunk's centre
+at the ground height of the clustering run's ground model, the ``base_z_m`` of its cluster), the
+box's bottom is the foot's height in the camera frame, not the cluster's lowest point (ground
+removal cuts the trunk base off the map's clusters), and its top is the highest of the frame's own
+points inside the column from ``ground_clearance_m`` above the foot to the top of the cluster:
+the top of the tree as that frame sees it. Those points are the ones the visibility check counts
+(points just above the ground are the ground's, not the tree's). Without a foot the box is the
+cluster's own box, counted whole.
+
 The axis-aligned box of a rigidly transformed point set is the box of its transformed convex-hull
 vertices (a linear function takes its extremes at vertices), so :func:`prepare_clusters` reduces
 each cluster to its hull once and the per-frame work is tiny.
@@ -35,6 +44,7 @@ __all__ = [
     "LABEL_COLUMNS",
     "FrameLabel",
     "LabelConfig",
+    "check_feet",
     "cluster_boxes",
     "clusters_in_reach",
     "frame_labels",
@@ -70,10 +80,14 @@ class LabelConfig:
     min_points_inside : int, default=1
         Least number of the frame's own points inside the box for it to count as visible
         (paper: at least one). 0 disables the visibility check.
+    ground_clearance_m : float, default=0.2
+        Boxes standing on a foot (module notes): frame points less than this (m) above the foot
+        are left out of the count and of the top, >= 0.
     """
 
     max_range_m: float = 15.0
     min_points_inside: int = 1
+    ground_clearance_m: float = 0.2
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_range_m, int | float) and self.max_range_m > 0):  # NaN too
@@ -82,6 +96,9 @@ class LabelConfig:
             raise ValueError(
                 f"min_points_inside must be an integer >= 0, got {self.min_points_inside!r}"
             )
+        clearance = self.ground_clearance_m
+        if not (isinstance(clearance, int | float) and math.isfinite(clearance) and clearance >= 0):
+            raise ValueError(f"ground_clearance_m must be finite and >= 0, got {clearance!r}")
 
 
 @dataclass(frozen=True)
@@ -206,12 +223,39 @@ def _frame_array(frame_points: npt.ArrayLike) -> npt.NDArray[np.generic]:
     return pts
 
 
+def check_feet(feet: Mapping[int, npt.ArrayLike] | None) -> dict[int, FloatArray]:
+    """The feet as ``{cluster id: (3,) float64}``; ``ValueError`` for a non-finite or bad one."""
+    out: dict[int, FloatArray] = {}
+    for cid, value in (feet or {}).items():
+        foot = np.asarray(value, dtype=np.float64)
+        if foot.shape != (3,) or not np.all(np.isfinite(foot)):
+            raise ValueError(f"foot of cluster {cid} must be 3 finite numbers, got {value!r}")
+        out[int(cid)] = foot
+    return out
+
+
+def _standing(
+    cid: int, box: Box3D, foot_z: float, counter: PointCounter, config: LabelConfig
+) -> FrameLabel:
+    """The label of a box standing on ``foot_z`` (camera frame; module notes)."""
+    hull_top = box.z + box.dz / 2
+    low = foot_z + config.ground_clearance_m
+    seen = np.zeros((0, 3))
+    if hull_top > low:
+        column = Box3D(box.x, box.y, (low + hull_top) / 2, box.dx, box.dy, hull_top - low)
+        seen = counter.inside(column)
+    top = float(seen[:, 2].max()) if len(seen) else max(hull_top, foot_z)
+    standing = Box3D(box.x, box.y, (foot_z + top) / 2, box.dx, box.dy, top - foot_z)
+    return FrameLabel(cid, standing, len(seen))
+
+
 def frame_labels(
     hulls: Mapping[int, npt.ArrayLike],
     pose_world_camera: npt.ArrayLike,
     frame_points: npt.ArrayLike,
     config: LabelConfig | None = None,
     *,
+    feet: Mapping[int, npt.ArrayLike] | None = None,
     fx_px: float | None = None,
     fy_px: float | None = None,
     cx_px: float | None = None,
@@ -228,6 +272,9 @@ def frame_labels(
     frame_points : array-like of shape (H, W, 3) or (N, 3)
         The frame's stereo points (m) in the camera frame; NaN rows (no depth) are ignored.
     config : LabelConfig, default=LabelConfig()
+    feet : mapping of int to array-like of shape (3,), optional
+        World-frame foot of a cluster's tree (trunk centre at ground height): its box stands on
+        it (module notes). Clusters without one keep their own box.
     fx_px, fy_px, cx_px, cy_px : float, optional
         Pinhole intrinsics (px) of an organized frame (``u = cx - fx * y / x``,
         ``v = cy - fy * z / x``). With all four, each box is tested only over the pixels of its
@@ -244,10 +291,20 @@ def frame_labels(
     config = LabelConfig() if config is None else config
     cam = pinhole(fx_px, fy_px, cx_px, cy_px)
     counter = PointCounter(_frame_array(frame_points), cam)  # validates the frame
+    foot_of = check_feet(feet)
     boxes = cluster_boxes(hulls, pose_world_camera).items()
     in_front = [(c, b) for c, b in boxes if b.x + b.dx / 2 > 0]
     near = [(c, b) for c, b in in_front if math.hypot(b.x, b.y) <= config.max_range_m]
-    counted = [FrameLabel(c, b, counter.count(b)) for c, b in near]
+    standing = [c for c, _ in near if c in foot_of]
+    camera_world = invert(check_transform(pose_world_camera, name="pose_world_camera"))
+    moved = apply(camera_world, np.array([foot_of[c] for c in standing]).reshape(-1, 3))
+    foot_z = {c: float(z) for c, z in zip(standing, moved[:, 2], strict=True)}
+    counted = [
+        _standing(c, b, foot_z[c], counter, config)
+        if c in foot_z
+        else FrameLabel(c, b, counter.count(b))
+        for c, b in near
+    ]
     return tuple(f for f in counted if f.points_inside >= config.min_points_inside)
 
 
@@ -259,6 +316,7 @@ class _FrameTask:
     load_frame: Callable[[int], npt.NDArray[np.floating]]
     config: LabelConfig
     camera: tuple[float | None, float | None, float | None, float | None]
+    feet: Mapping[int, FloatArray]
 
 
 def _run_frame(task: _FrameTask) -> tuple[FrameLabel, ...]:
@@ -266,9 +324,11 @@ def _run_frame(task: _FrameTask) -> tuple[FrameLabel, ...]:
         return ()
     fx, fy, cx, cy = task.camera
     frame = task.load_frame(task.index)
+    feet = {c: task.feet[c] for c in task.hulls if c in task.feet}
     return frame_labels(
-        task.hulls, task.pose, frame, task.config, fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy
-    )
+        task.hulls, task.pose, frame, task.config, feet=feet, fx_px=fx, fy_px=fy, cx_px=cx,
+        cy_px=cy,
+    )  # fmt: skip
 
 
 def clusters_in_reach(
@@ -301,6 +361,7 @@ def label_sequence(
     load_frame: Callable[[int], npt.NDArray[np.floating]],
     *,
     config: LabelConfig | None = None,
+    feet: Mapping[int, npt.ArrayLike] | None = None,
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
     fx_px: float | None = None,
@@ -321,6 +382,8 @@ def label_sequence(
         so it must be picklable for a process pool (a module-level function or
         :class:`pipeline.io.frames.StoredFrames`, its ``points`` method). Not called for a frame with no cluster within range.
     config : LabelConfig, default=LabelConfig()
+    feet : mapping of int to array-like of shape (3,), optional
+        World-frame feet of the clusters' trees: their boxes stand on them (:func:`frame_labels`).
     executor : Executor, default=SerialExecutor()
     on_progress : callable of (done, total), optional
         Called after each frame (see :class:`~pipeline.executor.Executor`).
@@ -346,9 +409,11 @@ def label_sequence(
         clean[int(cid)] = arr
     for k, pose in enumerate(pose_arr):
         check_transform(pose, name=f"pose of frame {k}")
+    foot_of = check_feet(feet)
     near = clusters_in_reach(clean, pose_arr, config.max_range_m)
     tasks = [
-        _FrameTask(k, pose, near[k], load_frame, config, camera) for k, pose in enumerate(pose_arr)
+        _FrameTask(k, pose, near[k], load_frame, config, camera, foot_of)
+        for k, pose in enumerate(pose_arr)
     ]
     runner = SerialExecutor() if executor is None else executor
     return tuple(runner.map(_run_frame, tasks, on_progress=on_progress))

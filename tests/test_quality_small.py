@@ -70,3 +70,10 @@ def test_every_tree_is_found_and_no_cluster_is_false(report: QualityReport) -> N
 def test_labels_of_near_trees_lie_within_a_decimetre(report: QualityReport) -> None:
     assert report.label_pairs_lt5 > 50, report.summary()
     assert report.label_err_m_lt5 < 0.1, report.summary()
+
+
+def test_boxes_stand_on_the_ground(report: QualityReport) -> None:
+    # Every matched label's bottom against the simulator's ground height under its tree, in the
+    # frame's true camera frame (pose drift included).
+    assert report.bottom_pairs >= report.label_pairs_lt5, report.summary()
+    assert report.bottom_max_m <= 0.1, report.summary()

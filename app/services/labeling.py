@@ -10,10 +10,11 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
-from app.models import ClusterStatus, LabelSet, Sequence, utcnow
+from app.models import Cluster, ClusterStatus, LabelSet, Sequence, utcnow
 from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import InvalidInput, NotFound
+from app.services.review_labels import load_run
 from app.services.sequences import get_sequence
 from app.services.storage import (
     ProgressCallback,
@@ -75,6 +76,7 @@ class _LabelInputs:
     run_id: int
     cluster_ids: dict[int, int]  # cluster label -> database id
     hulls: dict[int, npt.NDArray[np.float64]]
+    feet: dict[int, npt.NDArray[np.float64]]  # cluster label -> world foot (x, y, ground z)
     poses: npt.NDArray[np.float64]
     config: LabelConfig
 
@@ -103,8 +105,42 @@ def _label_inputs(
         poses = np.asarray(store.read(POSES_KEY))
     by_label = {c.label: c.id for c in accepted if c.id is not None}
     hulls = prepare_clusters(points, labels, sorted(by_label))
+    feet = _feet(session, data_dir=data_dir, run_id=run.id, clusters=accepted, labels=labels)
     config = LabelConfig(max_range_m=params.max_range_m, min_points_inside=params.min_points_inside)
-    return _LabelInputs(sequence, run.id, by_label, hulls, poses, config)
+    return _LabelInputs(sequence, run.id, by_label, hulls, feet, poses, config)
+
+
+def _feet(
+    session: Session,
+    *,
+    data_dir: Path,
+    run_id: int,
+    clusters: list[Cluster],
+    labels: npt.NDArray[np.integer],
+) -> dict[int, npt.NDArray[np.float64]]:
+    """Each cluster's foot: trunk centre (else box centre) at the run's ground height there.
+
+    The height is the cluster's ``base_z_m`` (measured with the run's ground model when it was
+    clustered or edited); a cluster without one (re-created drawings) gets the run's ground
+    rebuilt under its points (:meth:`RunArrays.ground_height`). A cluster whose run has no ground
+    to go by raises ``InvalidInput``: its box could not stand on the ground.
+    """
+    feet: dict[int, npt.NDArray[np.float64]] = {}
+    arrays = None
+    for c in clusters:
+        x = c.box_cx if c.trunk_x_m is None else c.trunk_x_m
+        y = c.box_cy if c.trunk_y_m is None else c.trunk_y_m
+        z = c.base_z_m
+        if z is None:
+            arrays = arrays or load_run(session, data_dir=data_dir, cluster_set_id=run_id)
+            height = arrays.ground_height(arrays.points[labels == c.label])
+            if height is None:
+                raise InvalidInput(
+                    f"cluster {c.id} of run {run_id} has no ground under it; cluster again"
+                )
+            z = float(height(np.array([[x, y]]))[0])
+        feet[c.label] = np.array([x, y, z], dtype=np.float64)
+    return feet
 
 
 def _record_label_set(
@@ -186,6 +222,7 @@ def generate_labels(
             inputs.poses,
             StoredFrames(str(store.root)).points,
             config=inputs.config,
+            feet=inputs.feet,
             executor=executor,
             on_progress=on_progress,
             fx_px=calib.get("fx"),
@@ -232,7 +269,8 @@ def generate_labels_and_sparsify(
     with storage_errors():
         frames = label_and_sparsify(
             str(store.root), inputs.hulls, inputs.poses, label_config=inputs.config,
-            sparsify_config=config, camera=camera, executor=executor, on_progress=on_progress,
+            sparsify_config=config, camera=camera, feet=inputs.feet, executor=executor,
+            on_progress=on_progress,
         )  # fmt: skip
     total = int(sum(f.sparse_points for f in frames))
     label_set = _record_label_set(

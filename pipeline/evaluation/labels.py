@@ -39,9 +39,17 @@ import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.geometry.boxes import Box3D
+from pipeline.geometry.transforms import apply, invert
 from pipeline.labels import FrameLabel, cluster_boxes
 
-__all__ = ["BinStats", "LabelEvaluation", "hull_vertices", "label_errors", "observable_trees"]
+__all__ = [
+    "BinStats",
+    "LabelEvaluation",
+    "bottom_errors",
+    "hull_vertices",
+    "label_errors",
+    "observable_trees",
+]
 
 FloatArray = npt.NDArray[np.float64]
 DEFAULT_BINS = (0.0, 5.0, 10.0)
@@ -222,3 +230,49 @@ def label_errors(
         centre_m=centre,
         bins=tuple(stats),
     )
+
+
+def bottom_errors(
+    per_frame: Sequence[Sequence[FrameLabel]],
+    cluster_tree: Mapping[int, int],
+    feet_true: Mapping[int, npt.ArrayLike],
+    poses_true: npt.ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """Label box bottoms against the true ground under their trees.
+
+    Parameters
+    ----------
+    per_frame : sequence of K sequences of FrameLabel
+        Labels of each frame (camera frame of the estimated pose).
+    cluster_tree : mapping of int to int
+        Cluster id -> ground-truth tree id of the matched clusters.
+    feet_true : mapping of int to array-like of shape (3,)
+        Tree id -> world point of the trunk's centre at the true ground height.
+    poses_true : array-like of shape (K, 4, 4)
+        True camera-to-world poses of the K frames.
+
+    Returns
+    -------
+    delta_m : ndarray of shape (P,)
+        Per matched (frame, label) pair: the box's bottom ``z - dz / 2`` minus the true foot's z
+        in the true camera frame of that frame (metres).
+    range_m : ndarray of shape (P,)
+        Horizontal range of the true foot in that frame.
+    """
+    poses = np.asarray(poses_true, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) != len(per_frame):
+        raise ValueError(f"need one (4, 4) true pose per frame, got {poses.shape} for "
+                         f"{len(per_frame)} frames")  # fmt: skip
+    feet = {int(t): np.asarray(v, dtype=np.float64).reshape(3) for t, v in feet_true.items()}
+    delta: list[float] = []
+    ranges: list[float] = []
+    for k, labels in enumerate(per_frame):
+        matched = [f for f in labels if f.cluster_id in cluster_tree]
+        if not matched:
+            continue
+        world = np.array([feet[cluster_tree[f.cluster_id]] for f in matched])
+        local = apply(invert(poses[k]), world)
+        for f, foot in zip(matched, local, strict=True):
+            delta.append(f.box.z - f.box.dz / 2 - float(foot[2]))
+            ranges.append(float(np.hypot(foot[0], foot[1])))
+    return np.array(delta, dtype=np.float64), np.array(ranges, dtype=np.float64)

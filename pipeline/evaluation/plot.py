@@ -28,9 +28,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.cluster.geometry import TreeGeometry
 from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map
 from pipeline.evaluation.detection import dbh_errors, detection_metrics, match_clusters
-from pipeline.evaluation.labels import hull_vertices, label_errors, observable_trees
+from pipeline.evaluation.labels import (
+    bottom_errors,
+    hull_vertices,
+    label_errors,
+    observable_trees,
+)
 from pipeline.ingest.open import open_source
 from pipeline.ingest.source import SequenceSource
 from pipeline.io.sequence_folder import read_sequence_folder
@@ -40,7 +46,7 @@ from pipeline.sim.camera import CameraIntrinsics
 from pipeline.sim.scene import Scene
 from pipeline.sim.truth import seen_trunks
 
-__all__ = ["PipelineRun", "QualityReport", "evaluate_run", "run_pipeline"]
+__all__ = ["PipelineRun", "QualityReport", "evaluate_run", "run_pipeline", "tree_foot"]
 
 Log = Callable[[str], None]
 #: The ground-truth trunk surface starts this high above the tree's base: the paper's clustering
@@ -58,6 +64,12 @@ def _points(source: SequenceSource, index: int) -> npt.NDArray[np.float32]:
 
 def _quiet(_message: str) -> None:
     return None
+
+
+def tree_foot(geometry: TreeGeometry) -> npt.NDArray[np.float64]:
+    """World foot of a measured cluster: trunk centre (x, y) at its base height, shape (3,)."""
+    xy = geometry.trunk_xy if geometry.trunk_xy is not None else geometry.box.center[:2]
+    return np.array([float(xy[0]), float(xy[1]), geometry.base_z_m])
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,7 +109,8 @@ def run_pipeline(
         f"({seconds['cluster']:.0f} s)")  # fmt: skip
     t0 = time.perf_counter()
     hulls = prepare_clusters(fused.points, result.labels, ids) if ids else {}
-    per_frame = label_sequence(hulls, poses, partial(_points, source), config=labels)
+    feet = {c.label: tree_foot(c.geometry) for c in result.proposed}
+    per_frame = label_sequence(hulls, poses, partial(_points, source), config=labels, feet=feet)
     seconds["labels"] = time.perf_counter() - t0
     return PipelineRun(Path(folder), fusion, fused.points, result, per_frame, poses, seconds)
 
@@ -126,6 +139,9 @@ class QualityReport:
     label_err_m_5_10: float
     label_pairs_lt5: int
     label_missing_lt5: int
+    bottom_p95_m: float
+    bottom_max_m: float
+    bottom_pairs: int
     missed_tree_ids: list[int]
     false_cluster_xy: list[list[float]]
     bins: list[dict[str, Any]]
@@ -183,6 +199,8 @@ def evaluate_run(
         bins=bins,
     )
     b = evaluation.bins
+    feet = {t: (tree.x_m, tree.y_m, tree.base_z_m) for t, tree in enumerate(scene.trees)}
+    bottom, _ = bottom_errors(run.per_frame, cluster_tree, feet, gt.poses_true)
     return QualityReport(
         trees=det.trees,
         gt_trees=len(trees_xy),
@@ -200,6 +218,9 @@ def evaluate_run(
         label_err_m_5_10=b[1].p95_m if len(b) > 1 else float("nan"),
         label_pairs_lt5=b[0].count,
         label_missing_lt5=b[0].missing,
+        bottom_p95_m=float(np.percentile(np.abs(bottom), 95)) if len(bottom) else float("nan"),
+        bottom_max_m=float(np.abs(bottom).max()) if len(bottom) else float("nan"),
+        bottom_pairs=len(bottom),
         missed_tree_ids=[int(i) for i in matching.misses if observable[i]],
         false_cluster_xy=[
             [round(float(v), 2) for v in clusters_xy[i]] for i in matching.false_positives

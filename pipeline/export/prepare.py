@@ -34,7 +34,13 @@ from pipeline.executor import Executor, ProgressCallback, SerialExecutor
 from pipeline.geometry.transforms import check_transform
 from pipeline.io.arraystore import ArrayStore
 from pipeline.io.layout import frame_key
-from pipeline.labels import FrameLabel, LabelConfig, clusters_in_reach, frame_labels
+from pipeline.labels import (
+    FrameLabel,
+    LabelConfig,
+    check_feet,
+    clusters_in_reach,
+    frame_labels,
+)
 from pipeline.sparsify import SparsifyConfig, sparsify
 
 __all__ = [
@@ -87,6 +93,7 @@ class _ChunkTask:
     label_config: LabelConfig
     sparsify_config: SparsifyConfig
     camera: PinholeCamera
+    feet: Mapping[int, FloatArray]
 
 
 def _read_ahead(store: ArrayStore, index: int) -> None:
@@ -119,8 +126,9 @@ def _compute_frame(
     cam = task.camera
     labels: tuple[FrameLabel, ...] = ()
     if frame.hulls:
+        feet = {c: task.feet[c] for c in frame.hulls if c in task.feet}
         labels = frame_labels(
-            frame.hulls, frame.pose, points, task.label_config,
+            frame.hulls, frame.pose, points, task.label_config, feet=feet,
             fx_px=cam.fx_px, fy_px=cam.fy_px, cx_px=cam.cx_px, cy_px=cam.cy_px,
         )  # fmt: skip
     sparse = sparsify(
@@ -167,6 +175,7 @@ def label_and_sparsify(
     label_config: LabelConfig | None = None,
     sparsify_config: SparsifyConfig | None = None,
     camera: PinholeCamera | None = None,
+    feet: Mapping[int, npt.ArrayLike] | None = None,
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
 ) -> tuple[FramePrepared, ...]:
@@ -186,6 +195,8 @@ def label_and_sparsify(
     camera : PinholeCamera, optional
         As given to :func:`~pipeline.labels.label_sequence` (``fx``, ``fy``, ``cx``, ``cy``) and to
         :class:`~pipeline.sparsify.StoredFrameSparsifier` (those and the image width).
+    feet : mapping of int to array-like of shape (3,), optional
+        World-frame feet of the clusters' trees (:func:`pipeline.labels.frame_labels`).
     executor : Executor, default=SerialExecutor()
         Runs the frames (frame-parallel).
     on_progress : callable of (done, total), optional
@@ -219,6 +230,7 @@ def label_and_sparsify(
         if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) == 0:
             raise ValueError(f"hull of cluster {cid} must have shape (M >= 1, 3), got {arr.shape}")
         clean[int(cid)] = arr
+    foot_of = check_feet(feet)
     near = clusters_in_reach(clean, pose_arr, label_config.max_range_m)
     n = len(pose_arr)
     frames = [
@@ -227,7 +239,14 @@ def label_and_sparsify(
     ]
     root = str(store_root)
     chunks = [
-        _ChunkTask(root, tuple(frames[i : i + CHUNK_FRAMES]), label_config, sparsify_config, camera)
+        _ChunkTask(
+            root,
+            tuple(frames[i : i + CHUNK_FRAMES]),
+            label_config,
+            sparsify_config,
+            camera,
+            foot_of,
+        )
         for i in range(0, n, CHUNK_FRAMES)
     ]
     runner = SerialExecutor() if executor is None else executor
