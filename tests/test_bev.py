@@ -35,7 +35,7 @@ def test_config_validation_and_shapes() -> None:
 
 
 def test_rasterize_cell_statistics_exactly() -> None:
-    cfg = BevConfig(x_max_m=0.4, y_half_width_m=0.2, cell_m=0.1, z_min_m=-1.0, z_max_m=1.0)
+    cfg = BevConfig(x_max_m=0.4, y_half_width_m=0.2, z_min_m=-1.0, z_max_m=1.0, use_intensity=True)
     pts = np.array(
         [[0.05, -0.15, 0.0, 0.2], [0.05, -0.15, 0.5, 0.4],  # cell (0, 0)
          [0.35, 0.15, -1.0, 1.0],                          # cell (3, 3)
@@ -51,6 +51,10 @@ def test_rasterize_cell_statistics_exactly() -> None:
     assert grid[4, 0, 0] == pytest.approx(0.625) and grid[5, 0, 0] == pytest.approx(0.3)
     assert grid[2, 3, 3] == 0.0 and grid[3, 3, 3] == 0.0 and grid[5, 3, 3] == pytest.approx(1.0)
     assert grid[6, 0, 0] == pytest.approx(math.hypot(0.05, 0.15) / 0.4)
+    no_intensity = rasterize(pts, BevConfig(x_max_m=0.4, y_half_width_m=0.2, z_min_m=-1.0,
+                                            z_max_m=1.0))  # fmt: skip
+    assert no_intensity[5].abs().sum() == 0
+    torch.testing.assert_close(no_intensity[[0, 1, 2, 3, 4, 6]], grid[[0, 1, 2, 3, 4, 6]])
 
 
 def test_encode_decode_round_trip_is_exact() -> None:

@@ -46,6 +46,10 @@ class BevConfig:
         Smallest heatmap peak reported as a tree, in (0, 1).
     max_detections : int, default=100
         Most trees reported per frame.
+    use_intensity : bool, default=False
+        Feed the intensity column to the network. A stereo frame's intensity is the grey level
+        of its colours, which a dense frame handed to ``detect`` without colours lacks; off,
+        the intensity channel is 0 in training and inference alike.
     """
 
     x_min_m: float = 0.0
@@ -62,6 +66,7 @@ class BevConfig:
     size_weight: float = 1.0
     score_threshold: float = 0.3
     max_detections: int = 100
+    use_intensity: bool = False
 
     def __post_init__(self) -> None:
         floats = (
@@ -94,6 +99,8 @@ class BevConfig:
             raise ValueError(
                 f"BevConfig: score_threshold must be in (0, 1), got {self.score_threshold}"
             )
+        if not isinstance(self.use_intensity, bool):
+            raise ValueError("BevConfig: use_intensity must be a bool")
         if not isinstance(self.max_detections, int) or self.max_detections < 1:
             raise ValueError("BevConfig: max_detections must be an integer >= 1")
 

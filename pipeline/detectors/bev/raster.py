@@ -8,7 +8,7 @@ Channels of the ``(C, H, W)`` grid (``C = N_CHANNELS``; row ``i`` is x, column `
 1. occupancy (1 where the cell has a point);
 2. highest point, 3. lowest point, 4. mean height: ``(z - z_min) / (z_max - z_min)``, 0 where
    empty;
-5. mean intensity;
+5. mean intensity (0 unless ``config.use_intensity``);
 6. horizontal range of the cell centre divided by ``x_max`` (where in the field of view the cell
    is: point density and stereo noise depend on it).
 
@@ -61,7 +61,8 @@ def rasterize(points: npt.ArrayLike, config: BevConfig) -> torch.Tensor:
     keep &= torch.isfinite(t).all(dim=1)
     cell = (i[keep] * w + j[keep]).long()
     zn = (z[keep] - config.z_min_m) / (config.z_max_m - config.z_min_m)
-    inten = t[keep, 3] if pts.shape[1] == 4 else torch.zeros_like(zn)
+    use = pts.shape[1] == 4 and config.use_intensity
+    inten = t[keep, 3] if use else torch.zeros_like(zn)
     n = h * w
     count = torch.zeros(n).index_add_(0, cell, torch.ones_like(zn))
     occupied = count > 0
