@@ -28,6 +28,8 @@ CALIB = Calibration(
     fx_px=200.0, fy_px=200.0, cx_px=160.0, cy_px=90.0,
     image_width_px=320, image_height_px=180, baseline_m=0.12,
 )  # fmt: skip
+#: A small BEV network (coarse cells, few channels) so that tests train in seconds.
+SMALL_BEV = {"cell_m": 0.2, "channels": [8, 8, 16]}
 TREES = ((3.0, 0.5, 0.30), (5.0, -1.5, 0.40), (7.0, 1.0, 0.25))
 
 
@@ -69,7 +71,7 @@ def tiny_export(root: Path, name: str = "tiny", *, labels: bool = True) -> Path:
 def spec(export: Path, name: str = "m1", **kw: object) -> model_service.TrainSpec:
     values: dict[str, object] = {
         "name": name, "kind": "bev", "exports": [str(export)], "epochs": 2, "device": "cpu",
-        "batch_size": 2,
+        "batch_size": 2, "family_config": SMALL_BEV,
     }  # fmt: skip
     values.update(kw)
     return model_service.TrainSpec.model_validate(values)
@@ -82,7 +84,11 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
     root = tmp_path_factory.mktemp("trained")
     export = tiny_export(root)
-    result = train([export], root / "run", TrainConfig(epochs=1, batch_size=2, device="cpu"))
+    result = train(
+        [export],
+        root / "run",
+        TrainConfig(epochs=1, batch_size=2, device="cpu", family_config=SMALL_BEV),
+    )
     return export, result.checkpoint_best
 
 

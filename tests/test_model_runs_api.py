@@ -10,12 +10,12 @@ from app.jobs.worker import Worker
 from app.models import Role, User
 from app.runtime import Runtime
 from tests.conftest import bearer
-from tests.test_model_runs import tiny_export
+from tests.test_model_runs import SMALL_BEV, tiny_export
 
 
 def _body(export: Path, name: str = "api-m") -> dict[str, object]:
     return {"name": name, "kind": "bev", "exports": [str(export)], "epochs": 1,
-            "device": "cpu", "batch_size": 2}  # fmt: skip
+            "device": "cpu", "batch_size": 2, "family_config": SMALL_BEV}  # fmt: skip
 
 
 def test_leads_train_annotators_cannot_then_metrics_download_delete(

@@ -53,6 +53,9 @@ class TrainSpec(BaseModel):
     seed: int = Field(default=0, ge=0)
     batch_size: int | None = Field(default=None, ge=1)
     learning_rate: float | None = Field(default=None, gt=0)
+    family_config: dict[str, Any] = Field(
+        default_factory=dict, description="Overrides of the family's hyperparameters."
+    )
 
 
 def models_dir(data_dir: Path, name: str) -> Path:
@@ -117,6 +120,7 @@ def check_spec(session: Session, *, data_dir: Path, spec: TrainSpec) -> None:
         raise Conflict(f"a model named {spec.name!r} already exists")
     _resolve_exports(session, data_dir, spec)
     _device(spec.device)
+    _train_config(spec)
 
 
 def launch_training(
@@ -182,17 +186,23 @@ def _run_for(
 
 
 def _train_config(spec: TrainSpec) -> TrainConfig:
+    from pipeline.detectors.registry import get_family
     from pipeline.detectors.training import TrainConfig
 
-    values: dict[str, Any] = {"family": spec.kind, "device": spec.device, "seed": spec.seed}
+    values: dict[str, Any] = {
+        "family": spec.kind, "device": spec.device, "seed": spec.seed,
+        "family_config": spec.family_config,
+    }  # fmt: skip
     for key in ("epochs", "max_minutes", "batch_size", "learning_rate"):
         value = getattr(spec, key)
         if value is not None:
             values[key] = value
     try:
-        return TrainConfig(**values)
+        config = TrainConfig(**values)
+        get_family(spec.kind).config_from_dict(config.family_config)
     except ValueError as exc:
         raise InvalidInput(f"training configuration: {exc}") from exc
+    return config
 
 
 def train_model(
