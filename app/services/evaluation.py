@@ -14,13 +14,13 @@ from __future__ import annotations
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
-from app.models import Evaluation, Sequence
+from app.models import Cluster, ClusterStatus, Evaluation, Sequence
 from app.services import audit
 from app.services import detection as detection_service
 from app.services import tracking as tracking_service
@@ -28,9 +28,14 @@ from app.services.errors import InvalidInput, NotFound
 from app.services.labeling import latest_label_set
 from app.services.sequences import get_sequence
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
+from pipeline.detectors.base import TreeDetection
+from pipeline.evaluation.truth import FrameTruth, TruthTrees
 from pipeline.executor import Executor
 from pipeline.io.layout import label_set_key
 from pipeline.labels import labels_from_array
+
+if TYPE_CHECKING:
+    from pipeline.tracking import TrackingResult
 
 SIMULATOR = "simulator"
 REVIEWED_LABELS = "reviewed_labels"
@@ -49,12 +54,15 @@ class EvaluateJobParams(BaseModel):
 
 @dataclass(frozen=True, eq=False)
 class Truth:
-    """Per-frame truth rows ``[x_m, y_m, diameter_m]`` (camera frame) and, from the simulator,
-    the world's trees (rows ``[x_m, y_m, diameter_m]``, world frame); ``source`` names it."""
+    """The trees each frame shows (camera frame) and the world's trees; ``source`` names it.
+
+    ``world`` is the simulator's :class:`~pipeline.evaluation.truth.TruthTrees`, or rows
+    ``[x_m, y_m, diameter_m]`` (world frame) of the reviewed run's accepted trees.
+    """
 
     source: str
-    frames: dict[int, np.ndarray]
-    world: np.ndarray | None
+    frames: dict[int, FrameTruth]
+    world: TruthTrees | np.ndarray | None
 
 
 def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> Truth:
@@ -65,10 +73,10 @@ def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> T
 
         try:
             per_frame = frame_truth(store.root, method="points")
-            world = world_trees(store.root).rows()
+            world = world_trees(store.root)
         except ValueError as exc:
             raise InvalidInput(f"ground truth of {sequence.name!r}: {exc}") from exc
-        return Truth(SIMULATOR, {i: t.trees for i, t in per_frame.items()}, world)
+        return Truth(SIMULATOR, dict(per_frame), world)
     label_set = latest_label_set(session, sequence_id=sequence.id or 0)
     if label_set is None:
         raise InvalidInput(
@@ -84,12 +92,34 @@ def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> T
         boxes = np.asarray(store.read(label_set_key(label_set.id or 0)))
     labels = labels_from_array(boxes, n_frames=sequence.frame_count)
     frames = {
-        i: np.array(
-            [[f.box.x, f.box.y, (f.box.dx + f.box.dy) / 2] for f in found], dtype=np.float64
-        ).reshape(-1, 3)
+        i: FrameTruth(
+            ids=np.array([f.cluster_id for f in found], dtype=np.int64),
+            trees=np.array(
+                [[f.box.x, f.box.y, (f.box.dx + f.box.dy) / 2] for f in found], dtype=np.float64
+            ).reshape(-1, 3),
+            trunk_points=np.array([f.points_inside for f in found], dtype=np.int64),
+            method="labels",
+        )
         for i, found in enumerate(labels)
     }
-    return Truth(REVIEWED_LABELS, frames, None)
+    accepted = session.exec(
+        select(Cluster)
+        .where(Cluster.cluster_set_id == label_set.cluster_set_id)
+        .where(Cluster.status == ClusterStatus.accepted)
+        .order_by(col(Cluster.label))
+    ).all()
+    rows = np.array(
+        [
+            [
+                c.trunk_x_m if c.trunk_x_m is not None else c.box_cx,
+                c.trunk_y_m if c.trunk_y_m is not None else c.box_cy,
+                c.diameter_m if c.diameter_m is not None else (c.box_dx + c.box_dy) / 2,
+            ]
+            for c in accepted
+        ],
+        dtype=np.float64,
+    ).reshape(-1, 3)
+    return Truth(REVIEWED_LABELS, frames, rows)
 
 
 def evaluations_dir(data_dir: Path, evaluation_id: int) -> Path:
@@ -116,8 +146,9 @@ def evaluate(
         raise InvalidInput("give each detector once (model names or 'baseline')")
     sequence = get_sequence(session, sequence_id=sequence_id)
     truth = sequence_truth(session, data_dir=data_dir, sequence=sequence)
-    detections: dict[str, dict[int, Any]] = {}
-    tree_maps: dict[str, Any] = {}
+    detections: dict[str, dict[int, tuple[TreeDetection, ...]]] = {}
+    tracking: dict[str, TrackingResult] = {}
+    runs: dict[str, int | None] = {}
     for name in models:
         run = detection_service.latest_detection_run(
             session, sequence_id=sequence_id, detector=name
@@ -125,24 +156,29 @@ def evaluate(
             session, data_dir=data_dir, sequence_id=sequence_id, model=name, actor_id=actor_id,
             executor=executor, on_progress=on_progress, job_id=job_id,
         )  # fmt: skip
+        runs[name] = run.id
         found = detection_service.read_detections(data_dir=data_dir, sequence=sequence, run=run)
         detections[name] = {i: d for i, d in found.items() if i in truth.frames}
         if track:
-            tree_maps[name] = tracking_service.tracking_result(
+            tracking[f"tracker ({name})"] = tracking_service.tracking_result(
                 data_dir=data_dir, sequence=sequence, run=run,
                 params=tracking_service.TrackerParams(),
-            ).tree_map  # fmt: skip
-    if not any(detections.values()):
+            )  # fmt: skip
+    shared = set().union(*(set(d) for d in detections.values()))
+    if not shared:
         raise InvalidInput(
             f"the detection runs of {', '.join(models)} share no frame with the ground truth"
         )
+    poses = tracking_service.camera_poses(data_dir=data_dir, sequence=sequence)
     try:
         report = build_report(
+            truth={i: truth.frames[i] for i in sorted(shared)},
             detections=detections,
-            truth={i: truth.frames[i] for i in sorted(truth.frames)},
+            tracking=tracking or None,
             world_truth=truth.world,
-            tree_maps=tree_maps or None,
+            path_xy=poses[:, :2, 3],
             title=f"{sequence.name} ({truth.source} truth)",
+            metadata={"sequence": sequence.name, "truth": truth.source, "detection_runs": runs},
         )
     except ValueError as exc:
         raise InvalidInput(f"evaluation of {sequence.name!r}: {exc}") from exc
@@ -168,7 +204,7 @@ def evaluate(
         shutil.rmtree(folder, ignore_errors=True)
         raise
     evaluation.report_dir = str(folder.relative_to(data_dir))
-    evaluation.files = sorted(str(Path(p).relative_to(folder)) for p in written)
+    evaluation.files = sorted(written)
     evaluation.summary = summary
     audit.record(
         session,
