@@ -172,9 +172,7 @@ def load_state(engine: Engine, data_dir: Path, *, sequence_id: int) -> RunState:
             status=ClusterStatus(row.status),
             version=row.version,
             point_count=row.point_count,
-            box=Box3D(
-                row.box_cx, row.box_cy, row.box_cz, row.box_dx, row.box_dy, row.box_dz, row.box_yaw
-            ),
+            box=row.box3d,
             diameter_m=row.diameter_m,
             height_m=row.height_m,
             source=str(row.source),

@@ -11,6 +11,20 @@ from sqlalchemy import UniqueConstraint
 from sqlmodel import Field, SQLModel
 
 from app.models.common import JSONType, UTCDateTime, enum_column, utcnow
+from pipeline.geometry.boxes import Box3D
+
+BOX_COLUMNS = ("box_cx", "box_cy", "box_cz", "box_dx", "box_dy", "box_dz", "box_yaw")
+"""A cluster row's box columns, in :class:`~pipeline.geometry.boxes.Box3D` field order."""
+
+
+def box_columns(box: Box3D) -> dict[str, float]:
+    """The box columns of a cluster row holding ``box`` (world frame, metres, radians).
+
+    ``Cluster(**box_columns(box), ...)`` creates a row with the box; :meth:`Cluster.set_box`
+    changes one; :attr:`Cluster.box3d` reads it back. The one row <-> box mapping.
+    """
+    values = (box.x, box.y, box.z, box.dx, box.dy, box.dz, box.yaw)
+    return dict(zip(BOX_COLUMNS, values, strict=True))
 
 
 class ClusterStatus(StrEnum):
@@ -114,6 +128,24 @@ class Cluster(ClusterBase, table=True):
     reviewed_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     note: str = Field(default="", max_length=500, description="Why an edit changed it, if it did.")
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+
+    @property
+    def box3d(self) -> Box3D:
+        """The cluster's box (world frame), from its box columns."""
+        return Box3D(
+            self.box_cx,
+            self.box_cy,
+            self.box_cz,
+            self.box_dx,
+            self.box_dy,
+            self.box_dz,
+            self.box_yaw,
+        )
+
+    def set_box(self, box: Box3D) -> None:
+        """Store ``box`` (world frame) in the box columns; the caller commits."""
+        for name, value in box_columns(box).items():
+            setattr(self, name, value)
 
     @property
     def box(self) -> Box:
