@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test lint typecheck pytest setup setup-dev clean
+.PHONY: demo test lint typecheck pytest setup setup-dev clean bench
 
 setup:
 	bash scripts/bootstrap.sh
@@ -24,6 +24,11 @@ pytest: setup-dev
 	$(PY) -m pytest
 
 test: lint typecheck pytest
+
+# The benchmarks' comparators (the `bench` extra: dbscan, filterpy, ...), then the clustering benchmark.
+bench: setup-dev
+	$(PY) -m pip install -q -e '.[bench]'
+	$(PY) -m benchmarks.clustering
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -37,6 +37,7 @@ does not depend on their number.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numba
@@ -46,6 +47,11 @@ import numpy.typing as npt
 from pipeline.cluster import dbscan_kernels as kernels
 from pipeline.cluster.dbscan_connect import connect_cells
 from pipeline.cluster.dbscan_grid import SIDE_FRACTION, Grid, build_grid, eps_squared_bound
+
+if "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ and "NUMBA_THREADING_LAYER" not in os.environ:
+    # OpenMP first: safe for kernels launched from several threads at once (the job worker), and
+    # numba would otherwise try the older TBB that Open3D loads and warn about it.
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # type: ignore[attr-defined]
 
 #: Cell shortcuts of step 1 (dense cells core as a whole, cells wholly within reach counted
 #: without tests). Off, every neighbour count is tested point by point (for the tests).

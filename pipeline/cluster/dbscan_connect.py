@@ -89,10 +89,13 @@ def _join_columns(
     among the cells ``j_min_cell:j_end_cell``."""
     lo = np.zeros(len(_FORWARD), dtype=np.int64)
     hi = np.zeros(len(_FORWARD), dtype=np.int64)
+    pos = np.zeros(len(_FORWARD), dtype=np.int64)
+    ptr = np.zeros(len(_FORWARD), dtype=np.int64)
     for col in range(first_col, end_col):
         c0, c1 = col_start[col], col_start[col + 1]
-        neighbour_columns(col, col_keys, col_start, dim1, _FORWARD, lo, hi)
-        ptr = lo.copy()
+        fresh = col == first_col
+        neighbour_columns(col, col_keys, col_start, dim1, _FORWARD, pos, lo, hi, fresh)
+        ptr[:] = lo
         for c in range(c0, c1):
             if not has_core[c]:
                 continue

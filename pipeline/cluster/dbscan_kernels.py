@@ -72,15 +72,34 @@ def neighbour_columns(
     col_start: np.ndarray,
     dim1: int,
     dxy: np.ndarray,
+    pos: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
+    fresh: bool,
 ) -> None:
-    """Sets ``[lo[k], hi[k])`` to the cells of the neighbour column ``dxy[k]`` (empty if none)."""
+    """Sets ``[lo[k], hi[k])`` to the cells of the neighbour column ``dxy[k]`` (empty if none).
+
+    ``pos[k]`` is where the last search for ``dxy[k]`` ended: columns visited in increasing order
+    step on from there (a few steps, then a binary search) instead of searching from scratch;
+    ``fresh`` searches from scratch.
+    """
     key = col_keys[col]
+    n = len(col_keys)
     for k in range(len(dxy)):
         target = key + dxy[k, 0] * dim1 + dxy[k, 1]
-        at = np.searchsorted(col_keys, target)
-        if at < len(col_keys) and col_keys[at] == target:
+        at = pos[k]
+        if fresh:
+            at = np.searchsorted(col_keys, target)
+        else:
+            steps = 0
+            while at < n and col_keys[at] < target:
+                at += 1
+                steps += 1
+                if steps == 8:
+                    at += np.searchsorted(col_keys[at:], target)
+                    break
+        pos[k] = at
+        if at < n and col_keys[at] == target:
             lo[k] = col_start[at]
             hi[k] = col_start[at + 1]
         else:
@@ -117,6 +136,9 @@ def core_flags(
     for block in prange((n_cols + BLOCK_COLUMNS - 1) // BLOCK_COLUMNS):
         lo = np.zeros(25, dtype=np.int64)
         hi = np.zeros(25, dtype=np.int64)
+        pos = np.zeros(25, dtype=np.int64)
+        ptr = np.zeros(25, dtype=np.int64)
+        fresh = True
         for col in range(block * BLOCK_COLUMNS, min(n_cols, (block + 1) * BLOCK_COLUMNS)):
             c0, c1 = col_start[col], col_start[col + 1]
             sparse = False
@@ -127,8 +149,9 @@ def core_flags(
                     sparse = True
             if not sparse:
                 continue
-            neighbour_columns(col, col_keys, col_start, dim1, DXY, lo, hi)
-            ptr = lo.copy()
+            neighbour_columns(col, col_keys, col_start, dim1, DXY, pos, lo, hi, fresh)
+            fresh = False
+            ptr[:] = lo
             for c in range(c0, c1):
                 own = start[c + 1] - start[c]
                 if shortcuts and own >= min_samples:
@@ -151,6 +174,8 @@ def core_flags(
                     for k in range(25):
                         if count >= min_samples:
                             break
+                        if ptr[k] == hi[k]:
+                            continue
                         gx, gy = gap(DXY[k, 0], ux), gap(DXY[k, 1], uy)
                         gxy = gx * gx + gy * gy
                         if gxy > reach2_skip:
@@ -264,6 +289,7 @@ def attach_points(
     for block in prange((n_cols + BLOCK_COLUMNS - 1) // BLOCK_COLUMNS):
         lo = np.zeros(25, dtype=np.int64)
         hi = np.zeros(25, dtype=np.int64)
+        pos = np.zeros(25, dtype=np.int64)
         for col in range(block * BLOCK_COLUMNS, min(n_cols, (block + 1) * BLOCK_COLUMNS)):
             have_columns = False
             for c in range(col_start[col], col_start[col + 1]):
@@ -274,7 +300,9 @@ def attach_points(
                     row = slot_base[c] + i - start[c]
                     if found[row] > width:
                         if not have_columns:
-                            neighbour_columns(col, col_keys, col_start, dim1, DXY, lo, hi)
+                            neighbour_columns(
+                                col, col_keys, col_start, dim1, DXY, pos, lo, hi, True
+                            )
                             have_columns = True
                         out[i] = _nearest_by_walk(
                             i, c, xyz, origin, side, order, start, core, cz, lo, hi, eps2,
