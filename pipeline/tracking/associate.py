@@ -24,14 +24,30 @@ class Assignment:
     ----------
     tracks, detections : ndarray of shape (K,), intp
         Pair ``k`` is track ``tracks[k]`` with detection ``detections[k]``; by increasing track.
-    unmatched_tracks, unmatched_detections : ndarray, intp
-        The rows and columns of the cost matrix left without a partner, increasing.
+    n_tracks, n_detections : int
+        The shape of the cost matrix.
     """
 
     tracks: IntArray
     detections: IntArray
-    unmatched_tracks: IntArray
-    unmatched_detections: IntArray
+    n_tracks: int
+    n_detections: int
+
+    @property
+    def unmatched_tracks(self) -> IntArray:
+        """Rows without a partner, increasing."""
+        return _free(self.tracks, self.n_tracks)
+
+    @property
+    def unmatched_detections(self) -> IntArray:
+        """Columns without a partner, increasing."""
+        return _free(self.detections, self.n_detections)
+
+
+def _free(used: IntArray, n: int) -> IntArray:
+    mask = np.ones(n, dtype=bool)
+    mask[used] = False
+    return np.flatnonzero(mask)
 
 
 def associate(
@@ -40,10 +56,11 @@ def associate(
     """Pair tracks (rows) with detections (columns) of the squared distances ``d2``.
 
     Only pairs with ``d2 <= gate`` may be formed. Among the assignments with the most such pairs
-    the one with the smallest total ``d2`` is taken (the Hungarian algorithm,
-    ``scipy.optimize.linear_sum_assignment``, on ``d2`` with pairs outside the gate priced above
-    any gated total). When no track has two gated detections and no detection two gated tracks,
-    that assignment is simply every gated pair, and the Hungarian step is skipped.
+    the one with the smallest total ``d2`` (plus ``row_penalty``) is taken: the Hungarian
+    algorithm, ``scipy.optimize.linear_sum_assignment``, with pairs outside the gate priced above
+    any gated total. A gated pair whose track has no other gated detection and whose detection no
+    other gated track is part of every such assignment; the Hungarian algorithm only runs on the
+    tracks and detections left (none, in the common case of well separated trees).
 
     Parameters
     ----------
@@ -62,27 +79,26 @@ def associate(
     if not gate > 0:
         raise ValueError(f"gate must be > 0, got {gate!r}")
     n, m = cost.shape
-    inside = cost <= gate
-    if n == 0 or m == 0 or not inside.any():
-        return Assignment(_empty(), _empty(), np.arange(n), np.arange(m))
-    if inside.sum(axis=0).max() <= 1 and inside.sum(axis=1).max() <= 1:
-        rows, cols = np.nonzero(inside)
-    else:
-        priced = cost if row_penalty is None else cost + np.asarray(row_penalty)[:, None]
-        rows, cols = linear_sum_assignment(np.where(inside, priced, _OUTSIDE))
-        keep = inside[rows, cols]
-        rows, cols = rows[keep], cols[keep]
-    free_rows = np.ones(n, dtype=bool)
-    free_rows[rows] = False
-    free_cols = np.ones(m, dtype=bool)
-    free_cols[cols] = False
-    return Assignment(
-        rows.astype(np.intp),
-        cols.astype(np.intp),
-        np.flatnonzero(free_rows),
-        np.flatnonzero(free_cols),
+    rows, cols = np.nonzero(cost <= gate)
+    if len(rows) == 0:
+        return Assignment(_EMPTY, _EMPTY, n, m)
+    single = (np.bincount(rows, minlength=n)[rows] == 1) & (
+        np.bincount(cols, minlength=m)[cols] == 1
     )
+    if not single.all():
+        busy_rows, busy_cols = np.unique(rows[~single]), np.unique(cols[~single])
+        sub = cost[busy_rows[:, None], busy_cols]
+        inside = sub <= gate
+        if row_penalty is not None:
+            sub = sub + np.asarray(row_penalty, dtype=np.float64)[busy_rows, None]
+        r, c = linear_sum_assignment(np.where(inside, sub, _OUTSIDE))
+        keep = inside[r, c]
+        rows = np.concatenate([rows[single], busy_rows[r[keep]]])
+        cols = np.concatenate([cols[single], busy_cols[c[keep]]])
+        order = np.argsort(rows, kind="stable")
+        rows, cols = rows[order], cols[order]
+    return Assignment(rows.astype(np.intp), cols.astype(np.intp), n, m)
 
 
-def _empty() -> IntArray:
-    return np.zeros(0, dtype=np.intp)
+_EMPTY = np.zeros(0, dtype=np.intp)
+_EMPTY.setflags(write=False)

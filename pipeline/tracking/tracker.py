@@ -42,14 +42,17 @@ __all__ = ["COLUMNS", "FRAME_TRACK_COLUMNS", "FrameTracks", "TreeTracker"]
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Fields (rows) of the live-track table: state ``x``, packed ``P``, the mean world height of the
-#: matched detections' bottoms and their mean height, the last matched score, the number of
-#: detections, the frames since the last one, the track id and its first and last detection.
+#: Fields (rows) of the live-track table: state ``x`` (``x, y, w``), the mean detected height,
+#: the last matched score, the mean world height of the matched detections' bottoms, packed
+#: ``P``, the number of detections, the frames since the last one, the track id, its first and
+#: last detection, whether it was matched in the current frame, the frames without a detection
+#: after which it is deleted and its price in the assignment (``gate`` while tentative).
 COLUMNS = (
-    "x", "y", "w", "Pxx", "Pxy", "Pyy", "Pww", "z_bottom", "height", "score",
-    "hits", "misses", "id", "first_frame", "last_frame",
+    "x", "y", "w", "height", "score", "z_bottom", "Pxx", "Pxy", "Pyy", "Pww",
+    "hits", "misses", "id", "first_frame", "last_frame", "matched", "max_misses", "penalty",
 )  # fmt: skip
-X, Y, W, PXX, PXY, PYY, PWW, ZB, HT, SC, HITS, MISSES, ID, FIRST, LAST = range(len(COLUMNS))
+(X, Y, W, HT, SC, ZB, PXX, PXY, PYY, PWW, HITS, MISSES, ID, FIRST, LAST, MATCHED, LIMIT,
+ PEN) = range(len(COLUMNS))  # fmt: skip
 
 #: Columns of :attr:`FrameTracks.rows`: the track, whether it is confirmed and was matched in
 #: this frame, and its trunk in this frame's camera frame (``TreeDetection`` fields).
@@ -151,6 +154,7 @@ class TreeTracker:
         qx, qy, qw = cfg.process_sd_m
         self._q = np.array([qx * qx, 0.0, qy * qy, qw * qw])[:, None]
         self._gate = cfg.gate
+        self._tentative_penalty = self._gate if cfg.prefer_confirmed else 0.0
         half = np.radians(self.fov.horizontal_fov_deg) / 2
         self._tan_half, self._half_inv_cos = float(np.tan(half)), float(0.5 / np.cos(half))
         self._range_sq = self.fov.max_range_m**2
@@ -231,21 +235,17 @@ class TreeTracker:
         z[2] = det[3]
         t = self._tracks
         t[PXX : PWW + 1] += self._q  # predict: x' = x, P' = P + Q
+        t[MATCHED] = 0.0
         if t.shape[1]:
             cam = rot.T @ (t[(X, Y, ZB), :] - origin)
             visible = self._in_view(cam[0], cam[1], t[W])
             if not visible.all():
                 self._drop(~visible)
                 t = self._tracks
-        n_tracks = t.shape[1]
-        matched = np.zeros(n_tracks, dtype=bool)
-        if n_tracks and z.shape[1]:
+        if t.shape[1] and z.shape[1]:
             s_inv = inverse_innovation(t[PXX : PWW + 1], self._r_world(rot))
             d2 = mahalanobis_sq(t[X : W + 1], s_inv, z)
-            penalty = None
-            if cfg.prefer_confirmed:
-                penalty = np.where(t[HITS] >= cfg.min_hits, 0.0, self._gate)
-            pairs = associate(d2, self._gate, row_penalty=penalty)
+            pairs = associate(d2, self._gate, row_penalty=t[PEN])
             rows, cols = pairs.tracks, pairs.detections
             if len(rows):
                 sub = t[:, rows]
@@ -261,40 +261,43 @@ class TreeTracker:
                 sub[HITS] = hits
                 sub[MISSES] = -1  # +1 below
                 sub[LAST] = frame
+                sub[MATCHED] = 1.0
+                confirmed = hits >= cfg.min_hits
+                sub[LIMIT] = np.where(confirmed, cfg.max_age_frames, cfg.tentative_max_age_frames)
+                sub[PEN] = np.where(confirmed, 0.0, self._tentative_penalty)
                 t[:, rows] = sub
-                matched[rows] = True
-            free = pairs.unmatched_detections
-            if len(free) < z.shape[1]:
-                z, z_bottom, det = z[:, free], z_bottom[free], det[:, free]
-        if n_tracks:
+                if len(rows) < z.shape[1]:
+                    free = pairs.unmatched_detections
+                    z, z_bottom, det = z[:, free], z_bottom[free], det[:, free]
+                else:
+                    z = z[:, :0]
+        if t.shape[1]:
             t[MISSES] += 1
-            limit = np.where(
-                t[HITS] >= cfg.min_hits, cfg.max_age_frames, cfg.tentative_max_age_frames
-            )
-            old = t[MISSES] >= limit
+            old = t[MISSES] >= t[LIMIT]
             if old.any():
                 self._drop(old)
-                matched = matched[~old]
         if z.shape[1]:
             self._birth(frame, z, z_bottom, det, self._r_world(rot))
-            matched = np.concatenate([matched, np.ones(z.shape[1], dtype=bool)])
-        return self._frame_output(frame, matched, rot, origin)
+        return self._frame_output(frame, rot, origin)
 
     def _birth(
         self, frame: int, z: FloatArray, z_bottom: FloatArray, det: FloatArray, r: FloatArray
     ) -> None:
         k = z.shape[1]
+        cfg = self.config
+        confirmed = cfg.min_hits <= 1
         new = np.empty((len(COLUMNS), k))
         new[X : W + 1] = z
-        new[PXX : PWW + 1] = r[:, None]
-        new[ZB] = z_bottom
         new[HT] = det[4]
         new[SC] = det[5]
-        new[HITS] = 1
-        new[MISSES] = 0
+        new[ZB] = z_bottom
+        new[PXX : PWW + 1] = r[:, None]
         new[ID] = np.arange(self._next_id, self._next_id + k)
-        new[FIRST] = frame
-        new[LAST] = frame
+        new[(HITS, MISSES, FIRST, LAST, MATCHED, LIMIT, PEN), :] = np.array(
+            [1.0, 0.0, frame, frame, 1.0,
+             cfg.max_age_frames if confirmed else cfg.tentative_max_age_frames,
+             0.0 if confirmed else self._tentative_penalty]
+        )[:, None]  # fmt: skip
         self._next_id += k
         self._tracks = np.concatenate([self._tracks, new], axis=1)
 
@@ -306,16 +309,14 @@ class TreeTracker:
             self._archive.append(gone)
         self._tracks = self._tracks[:, ~mask]
 
-    def _frame_output(
-        self, frame: int, matched: npt.NDArray[np.bool_], rot: FloatArray, origin: FloatArray
-    ) -> FrameTracks:
+    def _frame_output(self, frame: int, rot: FloatArray, origin: FloatArray) -> FrameTracks:
         t = self._tracks
         out = np.empty((len(FRAME_TRACK_COLUMNS), t.shape[1]))
         out[0] = t[ID]
-        out[1] = t[HITS] >= self.config.min_hits
-        out[2] = matched
+        np.greater_equal(t[HITS], self.config.min_hits, out=out[1])
+        out[2] = t[MATCHED]
         out[3:6] = rot.T @ (t[(X, Y, ZB), :] - origin)
-        out[6:9] = t[(W, HT, SC), :]
+        out[6:9] = t[W : SC + 1]
         return FrameTracks(frame, out.T)
 
     # -- the map -------------------------------------------------------------------------------
