@@ -26,6 +26,7 @@ On the CPU, a resumed run ends with the same weights as an uninterrupted one of 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import time
@@ -147,6 +148,13 @@ def _validate(
     return {k: v / len(frames) for k, v in sums.items()}, found
 
 
+def _config_dict(family_config: Any) -> dict[str, Any]:
+    """A family config as plain values: its ``as_dict()`` when it has one, else the dataclass's."""
+    if hasattr(family_config, "as_dict"):
+        return dict(family_config.as_dict())
+    return dataclasses.asdict(family_config)
+
+
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
@@ -232,7 +240,7 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", config.as_dict())
     common = {
-        "kind": family.kind, "family_config": family_config.as_dict(),
+        "kind": family.kind, "family_config": _config_dict(family_config),
         "stats": stats.as_dict(), "input_preparation": preparation.as_dict(),
         "train_config": config.as_dict(),
     }  # fmt: skip
