@@ -379,10 +379,21 @@ def _point_counts(
     radius = trees.diameter_m / 2
     reach = float(radius.max()) + tolerance_m
     # Candidates through a grid of cells as wide as the largest reach: a point can only be
-    # near a tree whose centre lies in its cell or one of the 8 neighbours.
+    # near a tree whose centre lies in its cell or one of the 8 neighbours. An occupancy grid
+    # of those neighbourhoods first drops the points near no tree at all.
     cell = reach
     tree_cells = np.floor(trees.xy / cell).astype(np.int64)
-    point_cells = np.floor(world[:, :2] / cell).astype(np.int64)
+    lo = tree_cells.min(axis=0) - 1
+    shape = tree_cells.max(axis=0) - lo + 2
+    occupied = np.zeros(shape, dtype=bool)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            occupied[tree_cells[:, 0] - lo[0] + dx, tree_cells[:, 1] - lo[1] + dy] = True
+    point_cells = np.floor(world[:, :2] / cell).astype(np.int64) - lo
+    inside = np.all((point_cells >= 0) & (point_cells < shape), axis=1)
+    keep = np.flatnonzero(inside)
+    keep = keep[occupied[point_cells[keep, 0], point_cells[keep, 1]]]
+    world, point_cells = world[keep], point_cells[keep] + lo
     best = np.full(len(world), np.inf)
     owner = np.full(len(world), -1, dtype=np.int64)
     for t in range(len(trees)):
