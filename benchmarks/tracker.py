@@ -5,14 +5,16 @@ Steps:
 
 1. A scripted scene: ``--trees`` trees (0.1..0.5 m diameter) 3..14 m in front of a camera that
    sways in place (yaw +-3 deg, 0.1 m side to side), so every tree stays in its view. Each frame
-   has exactly ``--detections`` detections: every tree is detected with probability 0.9 (noise
-   0.10 m along the view, 0.05 m across, 0.03 m in diameter, camera frame) and the rest are
-   clutter spread over the view.
+   has exactly ``--detections`` detections (noise 0.10 m along the view, 0.05 m across, 0.03 m in
+   diameter, camera frame). Two scenes: the headline one detects every tree in every frame
+   (30 trees x 30 detections); ``with_misses_and_clutter`` detects each tree with probability
+   0.9 and fills the frame's 30 detections with clutter spread over the view, so tentative
+   tracks are born and die every frame and the Hungarian step runs on conflicts.
 2. The BLAS/OpenMP pools are limited to one thread (``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``,
    ``OPENBLAS_NUM_THREADS`` set to 1 before numpy is imported) and the process is pinned to one
    CPU.
 3. Ours: :class:`pipeline.tracking.TreeTracker` ``.step`` per frame, detections as (M, 6)
-   arrays. Also timed: :func:`pipeline.tracking.track_sequence` with the detections as
+   arrays. Also timed once: :func:`pipeline.tracking.track_sequence` with the detections as
    :class:`~pipeline.detectors.base.TreeDetection` objects (``objects_frames_per_s``), which
    adds their conversion to arrays.
 4. The peer: the same tracker written the straightforward way with filterpy: one
@@ -26,12 +28,15 @@ Steps:
 
 Frame rates are frames per CPU-second of this single-threaded process (``time.process_time``):
 on a shared machine that is what one core delivers (``*_wall`` give wall-clock figures; on an
-idle machine they agree). Each figure is the best of ``--repeats``.
+idle machine they agree). Each figure is the best of ``--repeats`` whole runs;
+``frames_per_s_best_chunk`` is the best ``--chunk`` frames of a run (the least disturbed
+stretch). ``numpy_small_op_us`` is the CPU time of one small numpy operation at the time (a
+product of two 30-element arrays), for comparing machines and loads.
 
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.tracker [--frames 4000] [--peer-frames 400] [--repeats 3]
-        [--trees 30] [--detections 30] [--seed 0]
+        [--chunk 250] [--trees 30] [--detections 30] [--seed 0]
 
 The last line of stdout is one JSON object with the figures.
 """
