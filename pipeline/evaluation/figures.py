@@ -94,13 +94,27 @@ def errors_png(report: EvaluationReport) -> bytes:
     return _png(fig)
 
 
+def _panel_height(report: EvaluationReport) -> float:
+    """Height (inches) of a 6.5-inch wide map panel that fits the plot's aspect ratio."""
+    parts = [m.tree_map.xy for m in report.methods if m.tree_map is not None]
+    if report.world_truth is not None:
+        parts.append(report.world_truth.xy)
+    if report.path_xy is not None:
+        parts.append(report.path_xy)
+    xy = np.concatenate(parts) if parts else np.zeros((0, 2))
+    if len(xy) < 2:
+        return 6.0
+    span = np.ptp(xy, axis=0) + 2.0
+    return float(np.clip(1.6 + 5.0 * span[1] / span[0], 3.0, 9.0))
+
+
 def tree_map_png(report: EvaluationReport) -> bytes:
     """Each tracker's tree map (filled circles) over the true trees (open circles), top-down."""
     trackers = [m for m in report.methods if m.tree_map is not None]
     n = max(1, len(trackers))
     cols = min(n, 2)
     rows = math.ceil(n / cols)
-    fig = Figure(figsize=(6.5 * cols, 6.0 * rows))
+    fig = Figure(figsize=(6.5 * cols, _panel_height(report) * rows + 0.6))
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).reshape(-1)
     truth = report.world_truth
     for ax, m in zip(axes, trackers, strict=False):
