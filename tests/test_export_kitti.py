@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from pipeline.executor import ProcessPoolExecutor
 from pipeline.export import ExportConfig, ExportSequence, export_kitti, read_manifest
+from pipeline.export.render import DEPTH_RANGE_M, render_depth_image, render_depth_png
 from pipeline.geometry.boxes import Box3D, from_kitti
 from pipeline.io.arraystore import ArrayStore
 from pipeline.io.kitti import calib_from_intrinsics, read_calib_file, read_label_file, read_velodyne
@@ -22,6 +24,7 @@ CALIB = Calibration(
     image_width_px=640, image_height_px=480, baseline_m=0.12,
 )  # fmt: skip
 OFF_IMAGE = Box3D(5.0, 50.0, 1.0, 0.3, 0.3, 4.0)  # far to the left: misses the image
+EMPTY = Box3D(12.0, 6.0, 1.0, 0.3, 0.3, 2.0)  # in the image, but no point of the scan inside
 
 
 def sparse_frame(seed: int) -> np.ndarray:
@@ -30,19 +33,30 @@ def sparse_frame(seed: int) -> np.ndarray:
     return pts.astype(np.float32)
 
 
+def label_boxes(k: int) -> list[Box3D]:
+    """The two trees of the k-th frame of a sequence (each holds a point of its scan)."""
+    return [Box3D(4.0 + j + k, 1.0 - j, 1.5, 0.35, 0.4, 3.1) for j in range(2)]
+
+
+def scan(i: int, k: int) -> np.ndarray:
+    """Sparse frame ``i`` (the k-th of its sequence): random points (none with y > 5, so none in
+    EMPTY) and one point at the centre of each of its trees."""
+    centres = [[b.x, b.y, b.z, 0.5] for b in label_boxes(k)]
+    return np.vstack([sparse_frame(i), np.array(centres, dtype=np.float32)])
+
+
 def make_sequence(
     root: Path, name: str, indices: list[int], *, images: bool = False
 ) -> ExportSequence:
     store = ArrayStore(root / name)
     labels = []
     for k, i in enumerate(indices):
-        store.write_frame(i, sparse_frame(i), kind="sparse")
-        boxes = [
-            FrameLabel(10 + j, Box3D(4.0 + j + k, 1.0 - j, 1.5, 0.35, 0.4, 3.1), 5 + j)
-            for j in range(2)
-        ]
+        store.write_frame(i, scan(i, k), kind="sparse")
+        boxes = [FrameLabel(10 + j, box, 5 + j) for j, box in enumerate(label_boxes(k))]
         if k == 0:
             boxes.append(FrameLabel(99, OFF_IMAGE, 3))
+        if k == 1:
+            boxes.append(FrameLabel(98, EMPTY, 4))  # seen in the dense frame, not in the scan
         labels.append(tuple(boxes))
     paths: tuple[Path | None, ...] | None = None
     if images:
@@ -52,10 +66,12 @@ def make_sequence(
     return ExportSequence(name, store.root, CALIB, tuple(indices), tuple(labels), paths)
 
 
-def _png(path: Path, seed: int) -> Path:
-    path.write_bytes(
-        b"\x89PNG\r\n\x1a\n" + bytes(np.random.default_rng(seed).integers(0, 256, 64, np.uint8))
-    )
+def _png(path: Path, seed: int, size: tuple[int, int] = (640, 480)) -> Path:
+    """A real PNG of ``size`` (width, height) px: the calibration's by default."""
+    image = np.random.default_rng(seed).integers(0, 256, (size[1], size[0], 3), np.uint8)
+    ok, data = cv2.imencode(".png", image)
+    assert ok
+    path.write_bytes(data.tobytes())
     return path
 
 
@@ -96,22 +112,22 @@ def test_export_writes_frames_labels_calib_images_and_manifest(
     assert sorted(p.stem for p in (training / "velodyne").iterdir()) == ids
     assert sorted(p.stem for p in (training / "label_2").iterdir()) == ids
     assert sorted(p.stem for p in (training / "calib").iterdir()) == ids
-    assert sorted(p.name for p in (training / "image_2").iterdir()) == ["000000.png", "000002.png"]
+    # image_2 for every frame: walk_a's images of frames 0 and 2 copied, the others rendered.
+    assert sorted(p.stem for p in (training / "image_2").iterdir()) == ids
     source = two[0].image_paths[2] if two[0].image_paths else None
     assert source is not None
     assert (training / "image_2" / "000002.png").read_bytes() == source.read_bytes()
     # Velodyne = the sparse frames, in order; walk_b's frames 5 and 7 are ids 3 and 4.
     for out_id, (seq, i) in enumerate([(0, 0), (0, 1), (0, 2), (1, 5), (1, 7)]):
+        k = two[seq].frame_indices.index(i)
         np.testing.assert_array_equal(
-            read_velodyne(training / "velodyne" / f"{out_id:06d}.bin"), sparse_frame(i)
+            read_velodyne(training / "velodyne" / f"{out_id:06d}.bin"), scan(i, k)
         )
         assert read_calib_file(training / "calib" / f"{out_id:06d}.txt") == calib_from_intrinsics(
             500, 500, 320, 240, 0.12
         )
         written = read_label_file(training / "label_2" / f"{out_id:06d}.txt")
-        expected = [
-            f for f in two[seq].labels[two[seq].frame_indices.index(i)] if f.box != OFF_IMAGE
-        ]
+        expected = [f for f in two[seq].labels[k] if f.box not in (OFF_IMAGE, EMPTY)]
         assert len(written) == len(expected) == 2
         for label, frame_label in zip(written, expected, strict=True):
             assert label.type == "Tree"
@@ -130,11 +146,14 @@ def test_export_writes_frames_labels_calib_images_and_manifest(
     assert [(s.name, s.split, s.first_id, s.last_id) for s in manifest.sequences] == [
         ("walk_a", "train", 0, 2), ("walk_b", "val", 3, 4),
     ]  # fmt: skip
-    assert [(s.n_frames, s.n_labels, s.n_dropped, s.n_images) for s in manifest.sequences] == [
-        (3, 6, 1, 2), (2, 4, 1, 0),
-    ]  # fmt: skip
+    summaries = [
+        (s.n_frames, s.n_labels, s.n_dropped, s.n_empty, s.n_images, s.n_rendered)
+        for s in manifest.sequences
+    ]
+    assert summaries == [(3, 6, 1, 1, 2, 1), (2, 4, 1, 1, 0, 2)]
     data = json.loads((out / "manifest.json").read_text())
-    totals = {"frames": 5, "labels": 10, "dropped_labels": 2, "images": 2}
+    totals = {"frames": 5, "labels": 10, "dropped_labels": 2, "empty_labels": 2, "images": 2,
+              "rendered_images": 3}  # fmt: skip
     assert data["totals"] == {**totals, "train_frames": 3, "val_frames": 2}
     assert data["software_version"] == "0.1.0"
     assert data["manifest_version"] == 2
@@ -175,7 +194,9 @@ def test_same_inputs_give_byte_identical_trees(tmp_path: Path, two: list[ExportS
     with ProcessPoolExecutor(2) as pool:
         export_kitti(two, tmp_path / "pool", executor=pool)
     serial, pool_tree = tree(tmp_path / "serial"), tree(tmp_path / "pool")
-    assert len(serial) == 5 * 3 + 2 + 3  # velodyne, label_2, calib; images; ImageSets x2, manifest
+    # velodyne, label_2, calib, image_2; ImageSets train, val and (empty) test; manifest
+    assert len(serial) == 5 * 4 + 4
+    assert serial["ImageSets/test.txt"] == b""
     assert serial == pool_tree
 
 
@@ -231,3 +252,67 @@ def test_sequence_validation(tmp_path: Path, two: list[ExportSequence]) -> None:
             [ExportSequence("x", seq.store_root, CALIB, (5,), ((),), (tmp_path / "a.png",))],
             tmp_path / "o",
         )
+
+
+def test_every_label_holds_a_point_of_its_scan(tmp_path: Path, two: list[ExportSequence]) -> None:
+    out = tmp_path / "set"
+    export_kitti(two, out)
+    training = out / "training"
+    n_labels = 0
+    for path in sorted((training / "label_2").iterdir()):
+        points = read_velodyne(training / "velodyne" / f"{path.stem}.bin")[:, :3]
+        for label in read_label_file(path):
+            assert np.any(from_kitti(label.kitti_box).contains(points)), (path.name, label)
+            n_labels += 1
+    assert n_labels == 10
+
+
+def test_image_2_has_the_calibrated_size_and_shows_the_scan(
+    tmp_path: Path, two: list[ExportSequence]
+) -> None:
+    out = tmp_path / "set"
+    export_kitti(two, out)
+    training = out / "training"
+    for path in sorted((training / "image_2").iterdir()):
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert image.shape == (CALIB.image_height_px, CALIB.image_width_px, 3), path.name
+        calib = read_calib_file(training / "calib" / f"{path.stem}.txt")
+        assert calib.P2[0, 2] == CALIB.cx_px and calib.P2[1, 2] == CALIB.cy_px
+    # A rendered frame (id 1: walk_a's frame 1 has no image): exactly the pixels its points
+    # project to through P2 are coloured.
+    image = cv2.imread(str(training / "image_2" / "000001.png"))
+    points = read_velodyne(training / "velodyne" / "000001.bin").astype(np.float64)
+    calib = read_calib_file(training / "calib" / "000001.txt")
+    rect = calib.velo_to_rect(points[:, :3])
+    uvw = np.hstack([rect, np.ones((len(rect), 1))]) @ calib.P2.T
+    uv = np.rint(uvw[:, :2] / uvw[:, 2:3]).astype(int)
+    keep = (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
+    expected = np.zeros((480, 640), dtype=bool)
+    expected[uv[keep, 1], uv[keep, 0]] = True
+    np.testing.assert_array_equal(image.any(axis=2), expected)
+
+
+def test_image_of_the_wrong_size_is_refused(tmp_path: Path, two: list[ExportSequence]) -> None:
+    seq = two[1]
+    small = _png(tmp_path / "small.png", 0, size=(320, 240))
+    bad = ExportSequence("x", seq.store_root, CALIB, (5,), ((),), (small,))
+    with pytest.raises(ValueError, match=r"320 x 240 px, the calibration's image is 640 x 480"):
+        export_kitti([bad], tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+
+
+def test_render_depth_toy() -> None:
+    # Two points on the optical axis (the nearer wins pixel (cx, cy)), one 1 m left at 10 m
+    # (u = 320 - 500 * 1 / 10 = 270), one behind the camera and one NaN (not drawn).
+    points = np.array([[10, 0, 0], [2, 0, 0], [10, 1, 0], [-3, 0, 0], [np.nan, 0, 0]])
+    image = render_depth_image(points, CALIB)
+    assert image.shape == (480, 640, 3) and image.dtype == np.uint8
+    assert sorted(zip(*np.nonzero(image.any(axis=2)), strict=True)) == [(240, 270), (240, 320)]
+    turbo = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cv2.COLORMAP_TURBO)
+    near = round(255 * (1 - 2 / DEPTH_RANGE_M))
+    far = round(255 * (1 - 10 / DEPTH_RANGE_M))
+    np.testing.assert_array_equal(image[240, 320], turbo[near, 0, ::-1])
+    np.testing.assert_array_equal(image[240, 270], turbo[far, 0, ::-1])
+    png = render_depth_png(points, CALIB)
+    decoded = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+    np.testing.assert_array_equal(decoded, image)

@@ -64,7 +64,10 @@ def test_cluster_review_labels_sparsify_export(
     n_lines = sum(len(read_label_file(p)) for p in (out / "training" / "label_2").glob("*.txt"))
     manifest = json.loads((out / "manifest.json").read_text())
     assert n_lines == dataset.label_count == manifest["totals"]["labels"]
-    assert n_lines + manifest["totals"]["dropped_labels"] == label_set.box_count
+    # Every box is written, off the image (dropped) or without a point of the sparse scan (empty).
+    totals = manifest["totals"]
+    assert n_lines + totals["dropped_labels"] + totals["empty_labels"] == label_set.box_count
+    assert totals["images"] + totals["rendered_images"] == sequence.frame_count
     with pytest.raises(Conflict, match="'ds1' already exists"):
         exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
 

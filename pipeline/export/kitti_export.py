@@ -7,9 +7,19 @@ Layout of ``out_dir``::
     training/label_2/NNNNNN.txt    one line per box, pipeline.io.kitti.label_from_box (ry = 0:
                                    an upright trunk has no heading)
     training/calib/NNNNNN.txt      pipeline.io.kitti.calib_from_intrinsics of the sequence
-    training/image_2/NNNNNN.png    copy of the left image, when the sequence has one
+    training/image_2/NNNNNN.png    every frame: a copy of the left image when the sequence has
+                                   one (its size must be the calibration's), else a depth
+                                   rendering of the scan (pipeline.export.render)
     ImageSets/train.txt, val.txt   6-digit ids, sorted, one per line
+    ImageSets/test.txt             empty (no testing/ split): OpenPCDet's create_kitti_infos
+                                   reads it
     manifest.json                  parameters, per-sequence counts and id ranges, totals
+
+Which boxes become label lines (the rule, recorded in the manifest's ``conventions``): a box whose
+2-D projection misses the image is dropped (``dropped_labels``); so is a box that holds no point of
+the frame's velodyne file, the scan the detector is trained on (``empty_labels``: a tree seen in
+the dense frame whose points all fell between the sparse scan's lines). Label files hold only
+boxes with points.
 
 Ids run ``000000, 000001, ...`` over the sequences in the given order, frames in the given order.
 The export is deterministic (same inputs, same bytes: no timestamps, sorted JSON keys) and atomic:
@@ -31,6 +41,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.box_counts import PointCounter
 from pipeline.executor import Executor, ProgressCallback, SerialExecutor
 from pipeline.export.manifest import (
     MANIFEST_VERSION,
@@ -41,8 +52,9 @@ from pipeline.export.manifest import (
     read_manifest,
     val_sequence_names,
 )
+from pipeline.export.render import png_size, render_depth_png
 from pipeline.io.arraystore import ArrayStore
-from pipeline.io.atomic import fsync_dir
+from pipeline.io.atomic import fsync_dir, write_atomic
 from pipeline.io.kitti import (
     calib_from_intrinsics,
     label_from_box,
@@ -83,7 +95,8 @@ class ExportSequence:
     labels : tuple of tuple of FrameLabel
         Per exported frame (same order as ``frame_indices``) its boxes in the camera frame.
     image_paths : tuple of (Path or None), or None, default=None
-        Per exported frame its left image (PNG), copied to ``image_2``; None for none.
+        Per exported frame its left image (PNG of the calibration's size), copied to
+        ``image_2``; None for none (a depth rendering of the scan is written instead).
     """
 
     name: str
@@ -138,8 +151,9 @@ class _FrameJob:
     class_name: str
 
 
-def _export_frame(job: _FrameJob) -> tuple[int, int]:
-    """Write one frame's files; returns ``(labels written, labels dropped)``."""
+def _export_frame(job: _FrameJob) -> tuple[int, int, int, int]:
+    """Write one frame's files; returns ``(labels written, dropped off the image, dropped
+    without a point in the scan, images rendered)``."""
     where = f"sequence {job.sequence!r} frame {job.source_index}"
     key = frame_key("sparse", job.source_index, "points")
     try:
@@ -160,13 +174,18 @@ def _export_frame(job: _FrameJob) -> tuple[int, int]:
     lines = [
         label_from_box(f.box, calib, image_wh, job.class_name, upright=True) for f in job.labels
     ]
-    kept = [line for line in lines if line is not None]
+    counter = PointCounter(np.ascontiguousarray(sparse[:, :3]), None)
+    in_image = [(f, line) for f, line in zip(job.labels, lines, strict=True) if line is not None]
+    kept = [line for f, line in in_image if counter.count(f.box) > 0]
     write_label_file(out / "label_2" / f"{name}.txt", kept)
     write_calib_file(out / "calib" / f"{name}.txt", calib)
+    image = out / "image_2" / f"{name}.png"
     if job.image_path is not None:
-        (out / "image_2").mkdir(exist_ok=True)
-        shutil.copyfile(job.image_path, out / "image_2" / f"{name}.png")
-    return len(kept), len(lines) - len(kept)
+        shutil.copyfile(job.image_path, image)
+    else:
+        write_atomic(image, render_depth_png(sparse, c))
+    rendered = int(job.image_path is None)
+    return len(kept), len(lines) - len(in_image), len(in_image) - len(kept), rendered
 
 
 def _check_inputs(sequences: Sequence[ExportSequence]) -> None:
@@ -187,14 +206,20 @@ def _check_inputs(sequences: Sequence[ExportSequence]) -> None:
                     f"sequence {s.name!r} frame {i}: sparse frame {key} is missing in "
                     f"{s.store_root}; sparsify the sequence before exporting"
                 )
+        expected = (s.calibration.image_width_px, s.calibration.image_height_px)
         for p in s.image_paths or ():
             if p is not None and not p.is_file():
                 raise ValueError(f"sequence {s.name!r}: image {p} does not exist")
+            if p is not None and (size := png_size(p)) != expected:
+                raise ValueError(
+                    f"sequence {s.name!r}: image {p} is {size[0]} x {size[1]} px, the "
+                    f"calibration's image is {expected[0]} x {expected[1]} px"
+                )
 
 
 def _plan(sequences: Sequence[ExportSequence], training: Path, class_name: str) -> list[_FrameJob]:
     """One job per frame, ids in sequence order; creates the always-present folders."""
-    for sub in ("velodyne", "label_2", "calib"):
+    for sub in ("velodyne", "label_2", "calib", "image_2"):
         (training / sub).mkdir(parents=True)
     jobs: list[_FrameJob] = []
     for s in sequences:
@@ -211,16 +236,26 @@ def _plan(sequences: Sequence[ExportSequence], training: Path, class_name: str) 
 def _summaries(
     sequences: Sequence[ExportSequence], counts: npt.NDArray[np.int64], val: set[str]
 ) -> tuple[SequenceSummary, ...]:
-    """Per sequence its id range and counts; ``counts`` is (frames, 2) written, dropped."""
+    """Per sequence its id range and counts; ``counts`` is (frames, 4) as from
+    :func:`_export_frame`."""
     out, first = [], 0
     for seq in sequences:
         n = len(seq.frame_indices)
-        written, dropped = (int(v) for v in counts[first : first + n].sum(axis=0))
+        written, dropped, empty, rendered = (int(v) for v in counts[first : first + n].sum(0))
         n_images = sum(p is not None for p in seq.image_paths or ())
         split: Literal["train", "val"] = "val" if seq.name in val else "train"
         out.append(
             SequenceSummary(
-                seq.name, split, first, n, written, dropped, n_images, seq.frame_indices
+                seq.name,
+                split,
+                first,
+                n,
+                written,
+                dropped,
+                n_images,
+                seq.frame_indices,
+                n_empty=empty,
+                n_rendered=rendered,
             )
         )
         first += n
@@ -274,11 +309,13 @@ def export_kitti(
         jobs = _plan(sequences, tmp / "training", config.class_name)
         runner = SerialExecutor() if executor is None else executor
         counts = np.array(runner.map(_export_frame, jobs, on_progress=on_progress), dtype=np.int64)
+        counts = counts.reshape(-1, 4)
         manifest = ExportManifest(out_dir, config, _summaries(sequences, counts, val))
         (tmp / "ImageSets").mkdir()
         for part in ("train", "val"):
             ids = "".join(f"{i:06d}\n" for i in manifest.ids(part))
             (tmp / "ImageSets" / f"{part}.txt").write_text(ids, encoding="utf-8")
+        (tmp / "ImageSets" / "test.txt").write_text("", encoding="utf-8")
         text = json.dumps(manifest.to_json(), sort_keys=True, indent=2) + "\n"
         (tmp / "manifest.json").write_text(text, encoding="utf-8")
         os.replace(tmp, out_dir)

@@ -25,7 +25,9 @@ __all__ = [
     "val_sequence_names",
 ]
 
-#: Version 2: ``ry = 0`` on every box, the ``conventions`` entry.
+#: Version 2: ``ry = 0`` on every box, boxes standing on the ground, labels only with points in
+#: the exported scan (``empty_labels``), ``image_2`` for every frame (``rendered_images``), the
+#: ``conventions`` entry.
 MANIFEST_VERSION = 2
 
 #: How the labels are written, recorded in every manifest (``conventions``).
@@ -35,8 +37,25 @@ CONVENTIONS: dict[str, str] = {
         "box's extent along KITTI x (camera right), w along KITTI z (forward), h vertical"
     ),
     "box": (
-        "axis-aligned in the frame's camera frame around the tree's cluster of the global map "
-        "moved into that frame with the frame's pose"
+        "axis-aligned in the frame's camera frame: its x-y footprint is that of the tree's "
+        "cluster of the global map moved into the frame with the frame's pose"
+    ),
+    "box_bottom": (
+        "the ground height under the tree (the clustering run's ground model, plane or terrain, "
+        "at the trunk centre), not the lowest point of the cluster"
+    ),
+    "box_top": (
+        "the highest point of the frame inside the tree's column from 0.2 m above the ground to "
+        "the top of the cluster: the top of the tree as that frame sees it"
+    ),
+    "visibility": (
+        "a box whose 2-D projection misses the image is dropped (dropped_labels); a box with no "
+        "point of the frame's velodyne file (the exported, possibly sparsified scan) is dropped "
+        "(empty_labels)"
+    ),
+    "image_2": (
+        "every frame: the recording's left image, else a depth rendering of the velodyne scan "
+        "projected with P2 at the calibrated size (rendered_images)"
     ),
 }
 _SPLITS = ("by_sequence", "all_train")
@@ -95,7 +114,9 @@ class ExportConfig:
 @dataclass(frozen=True)
 class SequenceSummary:
     """What one sequence contributed: ids ``first_id .. last_id``, ``n_labels`` label lines,
-    ``n_dropped`` boxes whose 2-D projection misses the image, ``n_images`` ``image_2`` copies."""
+    ``n_dropped`` boxes whose 2-D projection misses the image, ``n_images`` ``image_2`` copies
+    of the recording's images, ``n_empty`` boxes dropped for holding no point of the exported
+    scan, ``n_rendered`` rendered ``image_2`` images."""
 
     name: str
     split: Literal["train", "val"]
@@ -105,6 +126,8 @@ class SequenceSummary:
     n_dropped: int
     n_images: int
     source_frames: tuple[int, ...]
+    n_empty: int = 0
+    n_rendered: int = 0
 
     @property
     def last_id(self) -> int:
@@ -114,6 +137,7 @@ class SequenceSummary:
         return {
             "name": self.name, "split": self.split, "frames": self.n_frames,
             "labels": self.n_labels, "dropped_labels": self.n_dropped, "images": self.n_images,
+            "empty_labels": self.n_empty, "rendered_images": self.n_rendered,
             "first_id": f"{self.first_id:06d}", "last_id": f"{self.last_id:06d}",
             "source_frames": list(self.source_frames),
         }  # fmt: skip
@@ -123,7 +147,8 @@ class SequenceSummary:
         return cls(
             name=d["name"], split=d["split"], first_id=int(d["first_id"]), n_frames=d["frames"],
             n_labels=d["labels"], n_dropped=d["dropped_labels"], n_images=d["images"],
-            source_frames=tuple(d["source_frames"]),
+            source_frames=tuple(d["source_frames"]), n_empty=d["empty_labels"],
+            n_rendered=d["rendered_images"],
         )  # fmt: skip
 
 
@@ -141,12 +166,15 @@ class ExportManifest:
         return tuple(i for s in chosen for i in range(s.first_id, s.last_id + 1))
 
     def totals(self) -> dict[str, int]:
-        """Frames, labels, dropped labels, images, train and val frames over all sequences."""
+        """Frames, labels, dropped and empty labels, copied and rendered images, train and val
+        frames over all sequences."""
         seqs = self.sequences
         return {
             "frames": sum(s.n_frames for s in seqs), "labels": sum(s.n_labels for s in seqs),
             "dropped_labels": sum(s.n_dropped for s in seqs),
+            "empty_labels": sum(s.n_empty for s in seqs),
             "images": sum(s.n_images for s in seqs),
+            "rendered_images": sum(s.n_rendered for s in seqs),
             "train_frames": len(self.ids("train")), "val_frames": len(self.ids("val")),
         }  # fmt: skip
 
