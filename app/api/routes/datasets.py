@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
+from fastapi.responses import StreamingResponse
 
-from app.api.deps import SessionDep, ViewerUser
+from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
 from app.models import DatasetPublic
+from app.services import dataset_archive
 from app.services import exports as export_service
 
 router = APIRouter(prefix="/api/datasets", tags=["datasets"])
@@ -21,3 +23,32 @@ def list_datasets(_user: ViewerUser, session: SessionDep) -> Page[DatasetPublic]
 @router.get("/{dataset_id}")
 def get_dataset(dataset_id: int, _user: ViewerUser, session: SessionDep) -> DatasetPublic:
     return DatasetPublic.model_validate(export_service.get_dataset(session, dataset_id=dataset_id))
+
+
+@router.get(
+    "/{dataset_id}/download",
+    response_class=StreamingResponse,
+    responses={200: {"content": {dataset_archive.MEDIA_TYPE: {}}}},
+)
+def download_dataset(
+    dataset_id: int, _lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+) -> StreamingResponse:
+    """The export folder as ``<name>.tar`` (uncompressed POSIX tar), streamed in chunks.
+
+    Leads and admins only. 404 when the dataset or its folder is gone; 409 when the folder holds
+    a symbolic link (nothing outside the export folder is ever read).
+    """
+    dataset = export_service.get_dataset(session, dataset_id=dataset_id)
+    archive = dataset_archive.plan_archive(
+        dataset,
+        data_dir=runtime.settings.data_dir,
+        export_roots=[runtime.settings.exports_dir],
+    )
+    return StreamingResponse(
+        archive.chunks(),
+        media_type=dataset_archive.MEDIA_TYPE,
+        headers={
+            "Content-Disposition": f'attachment; filename="{archive.filename}"',
+            "Content-Length": str(archive.size_bytes),
+        },
+    )
