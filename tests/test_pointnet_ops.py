@@ -63,7 +63,7 @@ def test_ball_query_blocks_agree(monkeypatch: pytest.MonkeyPatch) -> None:
     xyz = torch.from_numpy(_cloud(5, 2, 200))
     centres = xyz[:, :50]
     whole = ops.ball_query(xyz, centres, 0.5, 8)
-    monkeypatch.setattr(ops, "BLOCK_ELEMENTS", 2 * 200 * 7)  # 7 centres per block
+    monkeypatch.setattr(ops, "QUERY_BLOCK_ELEMENTS", 300)  # several blocks of centres
     blocked = ops.ball_query(xyz, centres, 0.5, 8)
     assert torch.equal(whole[0], blocked[0]) and torch.equal(whole[1], blocked[1])
 

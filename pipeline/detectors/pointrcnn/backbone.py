@@ -21,16 +21,29 @@ from torch import nn
 
 from pipeline.detectors.pointrcnn import ops
 
-__all__ = ["FeaturePropagation", "PointNet2Backbone", "SetAbstraction", "shared_mlp"]
+__all__ = [
+    "FeaturePropagation", "PointNet2Backbone", "SetAbstraction", "norm_layer", "shared_mlp",
+]  # fmt: skip
+
+
+def norm_layer(channels: int) -> nn.GroupNorm:
+    """Group normalisation (4 groups when ``channels`` allows, else 1), per frame.
+
+    Not batch normalisation: its running statistics lag behind fast-changing weights in the
+    short CPU trainings this detector gets (a few batches per epoch), so eval mode (which the
+    validation and detection use) scored far worse than train mode on the same frames; group
+    normalisation has no running statistics and behaves the same in both modes.
+    """
+    return nn.GroupNorm(4 if channels % 4 == 0 else 1, channels)
 
 
 def shared_mlp(widths: Sequence[int], *, dims: int = 2) -> nn.Sequential:
-    """1x1 convolutions with batch norm and ReLU between ``widths[0] -> ... -> widths[-1]``."""
+    """1x1 convolutions with group norm and ReLU between ``widths[0] -> ... -> widths[-1]``."""
     conv = nn.Conv2d if dims == 2 else nn.Conv1d
-    norm = nn.BatchNorm2d if dims == 2 else nn.BatchNorm1d
     layers: list[nn.Module] = []
     for c_in, c_out in itertools.pairwise(widths):
-        layers += [conv(c_in, c_out, kernel_size=1, bias=False), norm(c_out), nn.ReLU(inplace=True)]
+        layers += [conv(c_in, c_out, kernel_size=1, bias=False), norm_layer(c_out),
+                   nn.ReLU(inplace=True)]  # fmt: skip
     return nn.Sequential(*layers)
 
 

@@ -16,6 +16,7 @@ as 1x1 convolutions expect.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -31,6 +32,8 @@ __all__ = [
 
 #: Largest number of elements of one pairwise-distance block (bounds memory: 2**24 floats = 64 MiB).
 BLOCK_ELEMENTS = 1 << 24
+#: Largest padded candidate block of :func:`ball_query` (centres x longest x-window).
+QUERY_BLOCK_ELEMENTS = 1 << 20
 
 
 def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -69,20 +72,21 @@ def farthest_point_sample(xyz: torch.Tensor, n_samples: int) -> torch.Tensor:
     batch, n_points, _ = xyz.shape
     if not 1 <= n_samples <= n_points:
         raise ValueError(f"n_samples must be in 1..{n_points}, got {n_samples}")
-    picks = torch.zeros(batch, n_samples, dtype=torch.long, device=xyz.device)
+    flat = xyz.reshape(batch * n_points, 3)
+    offsets = torch.arange(batch, device=xyz.device) * n_points
+    coords = xyz.permute(2, 0, 1).contiguous()  # (3, B, N): contiguous rows per coordinate
+    picks = [torch.zeros(batch, dtype=torch.long, device=xyz.device)]
     nearest = torch.full((batch, n_points), float("inf"), dtype=xyz.dtype, device=xyz.device)
-    rows = torch.arange(batch, device=xyz.device)
-    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    last = torch.zeros(batch, dtype=torch.long, device=xyz.device)
-    for i in range(1, n_samples):
-        centre = xyz[rows, last]  # (B, 3)
-        d0 = x - centre[:, 0:1]
-        d1 = y - centre[:, 1:2]
-        d2 = z - centre[:, 2:3]
-        torch.minimum(nearest, d0 * d0 + d1 * d1 + d2 * d2, out=nearest)
-        last = torch.argmax(nearest, dim=1)
-        picks[:, i] = last
-    return picks
+    diff = torch.empty_like(coords)
+    d2 = torch.empty_like(nearest)
+    for _ in range(1, n_samples):
+        centre = flat.index_select(0, picks[-1] + offsets)  # (B, 3)
+        torch.sub(coords, centre.t().unsqueeze(-1), out=diff)
+        diff.mul_(diff)
+        torch.sum(diff, dim=0, out=d2)  # (dx * dx + dy * dy) + dz * dz, as the reference
+        torch.minimum(nearest, d2, out=nearest)
+        picks.append(torch.argmax(nearest, dim=1))
+    return torch.stack(picks, dim=1)
 
 
 def first_k_true(mask: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -125,6 +129,13 @@ def ball_query(
 
     A point is within the ball when its squared distance is ``<= radius_m ** 2``.
 
+    The points are bucketed once into columns of width ``radius_m`` along x and sorted by
+    (column, y); the points of one column whose y lies within ``radius_m`` of a centre's are then
+    one contiguous run (two binary searches). Each centre looks only at the runs of the (at most
+    four) columns its ball can touch, instead of at all ``N`` points; runs are processed in blocks
+    of similar length, each padded to its longest run, and the first ``n_neighbours`` indices of
+    the runs are merged.
+
     Parameters
     ----------
     xyz : Tensor of shape (B, N, 3)
@@ -150,16 +161,66 @@ def ball_query(
         )
     if not radius_m > 0:
         raise ValueError(f"radius_m must be > 0, got {radius_m}")
-    batch, n_centres, _ = centres.shape
-    r2 = float(radius_m) ** 2
-    step = _row_block(batch, n_centres, xyz.shape[1])
-    idx_parts, count_parts = [], []
-    for start in range(0, n_centres, step):
-        d2 = squared_distances(centres[:, start : start + step], xyz)
-        idx, count = first_k_true(d2 <= r2, n_neighbours)
-        idx_parts.append(idx)
-        count_parts.append(count)
-    return torch.cat(idx_parts, dim=1), torch.cat(count_parts, dim=1)
+    if n_neighbours < 1:
+        raise ValueError(f"n_neighbours must be >= 1, got {n_neighbours}")
+    batch, n_points, _ = xyz.shape
+    n_centres = centres.shape[1]
+    device = xyz.device
+    r = float(radius_m)
+    r2 = r * r
+    margin = r * (1 + 1e-5) + 1e-6  # a superset of the ball's x and y ranges
+    # Column of every point; (column, y) as one float64 sort key per cloud.
+    x64, y64 = xyz[..., 0].double(), xyz[..., 1].double()
+    x0 = x64.amin(dim=1, keepdim=True) - 2 * margin
+    y0 = y64.amin(dim=1, keepdim=True) - 2 * margin
+    stride = float((y64 - y0).amax()) + 4 * margin + 1.0  # > any y offset a query can reach
+    column = torch.floor((x64 - x0) / r)
+    sorted_key, order = torch.sort(column * stride + (y64 - y0), dim=1, stable=True)
+    # Runs: for each centre, columns c_lo .. c_lo + 3 (those past c_hi are empty).
+    cx, cy = centres[..., 0].double(), centres[..., 1].double()
+    c_lo = torch.floor((cx - margin - x0) / r)
+    c_hi = torch.floor((cx + margin - x0) / r)
+    cols = c_lo.unsqueeze(-1) + torch.arange(4, device=device, dtype=torch.float64)  # (B, M, 4)
+    base = cols * stride + (cy - y0).unsqueeze(-1)
+    lo = torch.searchsorted(sorted_key, (base - margin).reshape(batch, n_centres * 4))
+    hi = torch.searchsorted(sorted_key, (base + margin).reshape(batch, n_centres * 4), right=True)
+    lo, hi = lo.reshape(-1, 4), hi.reshape(-1, 4)
+    width = torch.where(cols.reshape(-1, 4) <= c_hi.reshape(-1, 1), hi - lo, 0).reshape(-1)
+    lo = lo.reshape(-1)
+    flat_xyz = xyz.reshape(batch * n_points, 3)
+    flat_order = (order + torch.arange(batch, device=device)[:, None] * n_points).reshape(-1)
+    row_centre = torch.arange(batch * n_centres, device=device).repeat_interleave(4)
+    row_base = (row_centre // n_centres) * n_points  # first flat index of the row's cloud
+    centre_xyz = centres.reshape(-1, 3)
+    # Per run, its first n_neighbours inside points (index n_points = none), then merged.
+    firsts = torch.full((len(width), n_neighbours), n_points, dtype=torch.long, device=device)
+    by_width = torch.argsort(width)
+    widths = width[by_width].cpu().numpy()
+    start = int(np.searchsorted(widths, 0, side="right"))  # empty runs stay "none"
+    while start < len(widths):  # over blocks of runs (a few), never over points
+        # Largest block [start, stop) whose padded size (runs * longest run) fits the budget.
+        cost = np.arange(1, len(widths) - start + 1) * widths[start:]
+        stop = start + max(1, int(np.searchsorted(cost, QUERY_BLOCK_ELEMENTS, side="right")))
+        sel = by_width[start:stop]
+        span = int(widths[stop - 1])
+        slots = torch.arange(span, device=device)
+        pos = (lo[sel, None] + slots).clamp(max=n_points - 1)  # (R, span) in sorted order
+        cand = flat_order[row_base[sel, None] + pos]  # flat point indices
+        d = flat_xyz[cand] - centre_xyz[row_centre[sel], None, :]
+        d2 = (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]
+        inside = (slots < width[sel, None]) & (d2 <= r2)
+        local = cand - row_base[sel, None]  # index within the cloud
+        key = torch.where(inside, local, torch.full_like(local, n_points))
+        kk = min(n_neighbours, span)
+        firsts[sel, :kk] = torch.topk(key, kk, dim=-1, largest=False, sorted=True).values
+        start = stop
+    merged = firsts.reshape(batch * n_centres, 4 * n_neighbours)
+    found = torch.topk(merged, n_neighbours, dim=-1, largest=False, sorted=True).values
+    count = (found < n_points).sum(dim=-1)
+    cyclic = torch.arange(n_neighbours, device=device) % count.clamp(min=1)[:, None]
+    chosen = torch.gather(found, 1, cyclic)
+    idx = torch.where(count[:, None] > 0, chosen, torch.zeros_like(chosen))
+    return idx.reshape(batch, n_centres, n_neighbours), count.reshape(batch, n_centres)
 
 
 def gather_points(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,9 @@ falls with range.
 
 **Refinement.** A small PointNet (shared MLP on local features merged with the backbone
 features, max pool, one fully connected layer) outputs a confidence logit and a residual
-``[dx', dy', dz_bottom, log(d / d_roi), log(h / h_roi)]`` (canonical metres and log ratios).
+``[dx', dy', dz_bottom, log(d / d_roi), log(h / h_roi)] / RESIDUAL_UNIT`` (canonical metres and
+log ratios, in units of :data:`RESIDUAL_UNIT` so that errors of centimetres still get the steep
+part of the smooth L1 loss).
 
 **Targets.** Confidence is a classification target by BEV centre distance to the nearest label:
 1 within ``rcnn_pos_distance_m``, 0 beyond ``rcnn_neg_distance_m``, ignored between (the
@@ -44,6 +46,10 @@ __all__ = [
     "refinement_targets",
     "training_rois",
 ]
+
+
+#: Unit of the refinement residuals (0.1 m, or a log ratio of 0.1).
+RESIDUAL_UNIT = 0.1
 
 
 def _rotation(rois: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,12 +153,13 @@ def refinement_targets(
         ],
         dim=-1,
     )
-    return labels, residual, nearest_d <= config.rcnn_reg_distance_m
+    return labels, residual / RESIDUAL_UNIT, nearest_d <= config.rcnn_reg_distance_m
 
 
 def apply_refinement(rois: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
     """Refined trunks (..., 5) from RoIs (..., 5) and residuals (..., 5)."""
     c, s = _rotation(rois)
+    residual = residual * RESIDUAL_UNIT
     dx = c * residual[..., 0] - s * residual[..., 1]
     dy = s * residual[..., 0] + c * residual[..., 1]
     return torch.stack(

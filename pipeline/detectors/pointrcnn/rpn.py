@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
+from pipeline.detectors.pointrcnn.backbone import norm_layer
 from pipeline.detectors.pointrcnn.boxes import bev_nms, points_in_trunks
 from pipeline.detectors.pointrcnn.config import PointRCNNConfig
 
@@ -46,7 +47,7 @@ __all__ = [
 
 def _head(c_in: int, c_out: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv1d(c_in, c_in, 1, bias=False), nn.BatchNorm1d(c_in), nn.ReLU(inplace=True),
+        nn.Conv1d(c_in, c_in, 1, bias=False), norm_layer(c_in), nn.ReLU(inplace=True),
         nn.Conv1d(c_in, c_out, 1),
     )  # fmt: skip
 
