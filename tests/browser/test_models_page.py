@@ -29,7 +29,7 @@ def _register_export(server: Server) -> str:
                 path=str(export.relative_to(server.data_dir)),
                 frame_count=3,
                 label_count=9,
-            )  # fmt: skip
+            )
         )
         session.commit()
     engine.dispose()
