@@ -265,3 +265,52 @@ def test_training_job_end_to_end_through_the_worker(
             session, data_dir=runtime.settings.data_dir, spec=spec(export, name="jobbed"),
             actor_id=None, actor_role=None,
         )  # fmt: skip
+
+
+def test_cancelling_the_training_job_stops_after_a_checkpoint(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    import time
+
+    from app.jobs.worker import WorkerThread
+
+    export = tiny_export(tmp_path)
+    run, job = model_service.launch_training(
+        session, data_dir=runtime.settings.data_dir, spec=spec(export, name="stop", epochs=500),
+        actor_id=None, actor_role=None,
+    )  # fmt: skip
+    thread = WorkerThread(Worker(engine=runtime.engine, settings=runtime.settings))
+    thread.start()
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            session.expire_all()
+            if model_service.get_model_run(session, model_run_id=run.id or 0).epochs_done >= 1:
+                break
+            time.sleep(0.1)
+        job_service.request_cancel(session, job_id=job.id or 0, actor_id=None)
+        while time.monotonic() < deadline:
+            session.expire_all()
+            if job_service.get_job(session, job_id=job.id or 0).status == JobStatus.cancelled:
+                break
+            time.sleep(0.1)
+    finally:
+        thread.stop(timeout_s=60)
+    session.expire_all()
+    assert job_service.get_job(session, job_id=job.id or 0).status == JobStatus.cancelled
+    stopped = model_service.get_model_run(session, model_run_id=run.id or 0)
+    assert stopped.status == ModelRunStatus.cancelled
+    assert 1 <= stopped.epochs_done < 500 and stopped.metrics["stop_reason"] == "stopped"
+    assert (runtime.settings.data_dir / "models/stop/checkpoint_last.pt").is_file()
+
+
+def test_a_run_whose_job_was_cancelled_while_queued_shows_cancelled(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    _run, job = model_service.launch_training(
+        session, data_dir=runtime.settings.data_dir, spec=spec(tiny_export(tmp_path), name="q"),
+        actor_id=None, actor_role=None,
+    )  # fmt: skip
+    job_service.request_cancel(session, job_id=job.id or 0, actor_id=None)
+    listed = model_service.list_model_runs(session)
+    assert [(r.name, r.status) for r in listed] == [("q", ModelRunStatus.cancelled)]

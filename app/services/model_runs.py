@@ -346,15 +346,37 @@ def _mark_failed(session: Session, run: ModelRun, error: str) -> None:
 # --- the registry ---------------------------------------------------------------------------
 
 
+def _reconcile(session: Session, runs: list[ModelRun]) -> list[ModelRun]:
+    """Runs still ``queued``/``training`` whose job has ended without training them (cancelled
+    while queued, failed after its workers kept dying) take the job's outcome. Commits if any."""
+    changed = False
+    for run in runs:
+        if run.status not in (ModelRunStatus.queued, ModelRunStatus.training) or not run.job_id:
+            continue
+        job = session.get(Job, run.job_id)
+        if job is None or str(job.status) not in ("failed", "cancelled"):
+            continue
+        run.status = ModelRunStatus(str(job.status))
+        run.error = (job.error or "")[:4000] if str(job.status) == "failed" else ""
+        run.updated_at = utcnow()
+        session.add(run)
+        changed = True
+    if changed:
+        session.commit()
+        for run in runs:
+            session.refresh(run)
+    return runs
+
+
 def list_model_runs(session: Session) -> list[ModelRun]:
-    return list(session.exec(select(ModelRun).order_by(col(ModelRun.id))))
+    return _reconcile(session, list(session.exec(select(ModelRun).order_by(col(ModelRun.id)))))
 
 
 def get_model_run(session: Session, *, model_run_id: int) -> ModelRun:
     run = session.get(ModelRun, model_run_id)
     if run is None:
         raise NotFound(f"model run {model_run_id} not found")
-    return run
+    return _reconcile(session, [run])[0]
 
 
 def get_model_by_name(session: Session, *, name: str, missing_ok: bool = False) -> ModelRun | None:
