@@ -127,6 +127,8 @@ def test_frame_truth_from_store_uses_points_and_rejects_labels(tmp_path: Path) -
     flat[0:40] = np.column_stack([[3.0, 0.0] + 0.1 * ring, np.full(40, 0.0)])
     flat[40:80] = np.column_stack([[4.0, 1.0] + 0.65 * ring, np.full(40, 0.0)])
     flat[80:120] = np.column_stack([[5.0, -1.0] + 0.2 * ring, np.full(40, 2.0)])
+    # 40 points 1 m in front of tree 0, on its bearing: outside its depth window
+    flat[120:160] = np.column_stack([np.full(40, 2.0), np.linspace(-0.05, 0.05, 40), np.zeros(40)])
     write_frame(frame_path(root, 0), Frame(points))
     store = tmp_path / "store"
     ingest_source(open_source(root), store)
@@ -138,6 +140,11 @@ def test_frame_truth_from_store_uses_points_and_rejects_labels(tmp_path: Path) -
     assert world_trees(store).ids.tolist() == [0, 1, 2, 7]
     with pytest.raises(ValueError, match="no per-pixel labels"):
         frame_truth(store, method="labels")
+    # a depth window wide enough takes the points in front as well
+    wide = frame_truth(store, frames=[0], depth_tolerance_per_m=0.2)
+    assert wide[0].trunk_points.tolist() == [80]
+    with pytest.raises(ValueError, match="depth_tolerance_per_m"):
+        frame_truth(store, depth_tolerance_per_m=-1.0)
 
 
 def test_bad_inputs_raise_clear_errors(tmp_path: Path) -> None:

@@ -25,16 +25,18 @@ Which trees a frame shows (``method``)
     point (pixels the stereo sensor gave no depth show nothing to a detector).
 
     ``"points"`` (a store, whose frames have no labels; also available for a folder): the
-    frame's finite points are moved into the world with the true pose; a point counts for the
-    tree whose trunk surface (a vertical circle of diameter ``dbh_m`` around the breast-height
-    axis) it lies within ``surface_tolerance_m`` of, horizontally, and only when its height is
-    within ``height_band_m`` of the camera's (the trunk near breast height: no ground, no crown).
-    A tree is shown with at least ``min_trunk_points`` such points. This counts what the
-    recording's points show of a trunk; it approximates the labels (a bush right against a
-    trunk counts for it; a leaning trunk drifts off its vertical circle by ``tan(lean)`` per
-    metre of height; stereo depth noise scatters far trunks off their circle, so far trees are
-    found less often than with the labels). On a 640 x 360 simulated plot it found 26 of the 30
-    labelled (frame, tree) pairs and no other.
+    frame's finite points within ``height_band_m`` of the camera's height (world z; the trunk
+    near breast height: no ground, no crown) are compared with each tree as the camera sees it.
+    A point counts for a tree when its bearing from the camera falls within the trunk's angular
+    extent (its circle of diameter ``dbh_m``, widened by ``surface_tolerance_m``) and its
+    horizontal range within the trunk's seen surface (from ``range - r`` to ``range``) give or
+    take ``surface_tolerance_m + depth_tolerance_per_m * range**2``: stereo depth errors grow
+    with the square of the range, bearings stay sharp. A point in reach of several trees counts
+    for the one whose surface it is closest to; a tree is shown with at least
+    ``min_trunk_points`` such points. This approximates the labels: a bush or a trunk right
+    in front of or behind a trunk, within that depth window, counts for it. On 45 frames of a
+    640 x 360 simulated plot (seed 11, rows) it found 513 of the 541 (frame, tree) pairs of the
+    labels and 13 others.
 """
 
 from __future__ import annotations
@@ -251,6 +253,7 @@ def frame_truth(
     method: TruthMethod = "auto",
     surface_tolerance_m: float = 0.15,
     height_band_m: float = 1.0,
+    depth_tolerance_per_m: float = 0.005,
 ) -> dict[int, FrameTruth]:
     """The trees each frame really shows, in that frame's true camera frame (module docstring).
 
@@ -267,10 +270,12 @@ def frame_truth(
         and ``"points"`` for a store. ``"labels"`` on a store, or on a folder without labels,
         is an error.
     surface_tolerance_m : float, default=0.15
-        ``"points"`` only: largest horizontal distance of a point from the trunk's circle,
-        metres, > 0.
+        ``"points"`` only: angular and range slack of a trunk point, metres, > 0.
     height_band_m : float, default=1.0
         ``"points"`` only: largest height difference of a point from the camera, metres, > 0.
+    depth_tolerance_per_m : float, default=0.005
+        ``"points"`` only: extra range slack per square metre of range, 1/m, >= 0 (0.005:
+        0.5 m at 10 m).
 
     Returns
     -------
@@ -284,6 +289,14 @@ def frame_truth(
         does not match the frames, missing labels for ``"labels"``, or bad parameters.
     """
     _check_params(min_trunk_points, surface_tolerance_m, height_band_m)
+    if not (
+        isinstance(depth_tolerance_per_m, int | float)
+        and math.isfinite(depth_tolerance_per_m)
+        and depth_tolerance_per_m >= 0
+    ):
+        raise ValueError(
+            f"depth_tolerance_per_m must be a number >= 0, got {depth_tolerance_per_m!r}"
+        )
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     root = _check_root(path)
@@ -307,8 +320,9 @@ def frame_truth(
                 counts = _label_counts(trees, frame.points, frame.instance, frame.semantic)
             else:
                 counts = _point_counts(
-                    trees, frame.points, poses[i], surface_tolerance_m, height_band_m
-                )
+                    trees, frame.points, poses[i], surface_tolerance_m, height_band_m,
+                    depth_tolerance_per_m,
+                )  # fmt: skip
             out[i] = _frame_truth(trees, counts, poses[i], min_trunk_points, str(use))
         return out
     if method == "labels":
@@ -323,7 +337,14 @@ def frame_truth(
     return {
         i: _frame_truth(
             trees,
-            _point_counts(trees, load.points(i), poses[i], surface_tolerance_m, height_band_m),
+            _point_counts(
+                trees,
+                load.points(i),
+                poses[i],
+                surface_tolerance_m,
+                height_band_m,
+                depth_tolerance_per_m,
+            ),
             poses[i],
             min_trunk_points,
             "points",
@@ -368,43 +389,34 @@ def _point_counts(
     pose: FloatArray,
     tolerance_m: float,
     band_m: float,
+    depth_tolerance: float,
 ) -> IntArray:
-    """Finite points near each tree's trunk surface at the camera's height (shape (T,))."""
+    """Finite points on each tree's trunk as the camera sees it, at its height (shape (T,))."""
     if len(trees) == 0:
         return np.zeros(0, dtype=np.int64)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
-    world = pts @ pose[:3, :3].T + pose[:3, 3]
-    world = world[np.abs(world[:, 2] - pose[2, 3]) <= band_m]
-    radius = trees.diameter_m / 2
-    reach = float(radius.max()) + tolerance_m
-    # Candidates through a grid of cells as wide as the largest reach: a point can only be
-    # near a tree whose centre lies in its cell or one of the 8 neighbours. An occupancy grid
-    # of those neighbourhoods first drops the points near no tree at all.
-    cell = reach
-    tree_cells = np.floor(trees.xy / cell).astype(np.int64)
-    lo = tree_cells.min(axis=0) - 1
-    shape = tree_cells.max(axis=0) - lo + 2
-    occupied = np.zeros(shape, dtype=bool)
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            occupied[tree_cells[:, 0] - lo[0] + dx, tree_cells[:, 1] - lo[1] + dy] = True
-    point_cells = np.floor(world[:, :2] / cell).astype(np.int64) - lo
-    inside = np.all((point_cells >= 0) & (point_cells < shape), axis=1)
-    keep = np.flatnonzero(inside)
-    keep = keep[occupied[point_cells[keep, 0], point_cells[keep, 1]]]
-    world, point_cells = world[keep], point_cells[keep] + lo
-    best = np.full(len(world), np.inf)
-    owner = np.full(len(world), -1, dtype=np.int64)
-    for t in range(len(trees)):
-        near = np.all(np.abs(point_cells - tree_cells[t]) <= 1, axis=1)
-        idx = np.flatnonzero(near)
-        if not len(idx):
-            continue
-        gap = np.abs(
-            np.hypot(world[idx, 0] - trees.x_m[t], world[idx, 1] - trees.y_m[t]) - radius[t]
-        )
-        take = (gap <= tolerance_m) & (gap < best[idx])
+    height = pts @ pose[2, :3]  # world z minus the camera's
+    pts = pts[np.abs(height) <= band_m]
+    bearing = np.arctan2(pts[:, 1], pts[:, 0])
+    rng = np.hypot(pts[:, 0], pts[:, 1])
+    order = np.argsort(bearing, kind="stable")
+    sorted_bearing = bearing[order]
+    cam = trees_in_camera(trees, pose)
+    dist = np.hypot(cam[:, 0], cam[:, 1])
+    radius = cam[:, 2] / 2
+    centre = np.arctan2(cam[:, 1], cam[:, 0])
+    half = np.arcsin(np.minimum(1.0, (radius + tolerance_m) / np.maximum(dist, 1e-9)))
+    lo = np.searchsorted(sorted_bearing, centre - half, side="left")
+    hi = np.searchsorted(sorted_bearing, centre + half, side="right")
+    slack = tolerance_m + depth_tolerance * dist * dist
+    best = np.full(len(pts), np.inf)
+    owner = np.full(len(pts), -1, dtype=np.int64)
+    for t in np.flatnonzero((hi > lo) & (dist > radius)):
+        idx = order[lo[t] : hi[t]]
+        # the seen surface lies between the trunk's front (dist - r) and its sides (~dist)
+        gap = np.abs(rng[idx] - (dist[t] - radius[t] / 2))
+        take = (gap <= radius[t] / 2 + slack[t]) & (gap < best[idx])
         best[idx[take]] = gap[take]
         owner[idx[take]] = t
     return np.bincount(owner[owner >= 0], minlength=len(trees)).astype(np.int64)
