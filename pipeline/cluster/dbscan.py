@@ -16,12 +16,14 @@ kernels of :mod:`pipeline.cluster.dbscan_kernels`:
 1. *Core flags*: a cell of at least ``min_samples`` points makes all of them core with no distance
    test. A point of a sparser cell counts its cell, adds whole cells that lie wholly within
    ``eps_m`` of it, tests the points of the cells that are partly within reach, skips the others,
-   and stops counting at ``min_samples``.
-2. *Core cells*: a union-find over the cells that hold core points; two neighbour cells are joined
-   by the first core pair within ``eps_m`` found (early exit), and not tested at all once they are
-   already in one cluster. No pair is ever listed.
+   and stops counting at ``min_samples``. A point that ends below ``min_samples`` has had all its
+   neighbours visited: up to 15 of them are kept for step 3.
+2. *Core cells* (:mod:`pipeline.cluster.dbscan_connect`): a union-find over the cells that hold
+   core points; two neighbour cells are joined by the first core pair within ``eps_m`` found
+   (early exit), and not tested at all once they are already in one cluster. No pair is ever
+   listed.
 3. *Border points*: each non-core point takes the cluster of its nearest core point within
-   ``eps_m``.
+   ``eps_m``, among its kept neighbours (or, when it had more, by walking its block again).
 
 Distances are the input's float64 coordinates, ``sqrt((dx^2 + dy^2) + dz^2) <= eps_m`` (as
 ``cKDTree`` computes them), compared exactly through squared distances. Labels are numbered by first
@@ -60,6 +62,9 @@ _SHORTCUTS = True
 _REACH_MARGIN = 1e-6
 #: Neighbours kept per point of a sparse cell for the border step (at most ``min_samples - 1``).
 _KEPT_NEIGHBOURS = 15
+#: Blocks of columns a thread takes at a time (dynamic scheduling: a thread that the machine's
+#: other work slows down takes fewer).
+_CHUNK_BLOCKS = 4
 #: Parts of the connectivity step per thread, and the fewest columns in a part.
 _PARTS_PER_THREAD = 4
 _MIN_PART_COLUMNS = 64
@@ -111,29 +116,33 @@ def dbscan(points: npt.ArrayLike, *, eps_m: float = 0.1, min_samples: int = 10) 
     sure, skip = reach2 * (1 - _REACH_MARGIN), reach2 * (1 + _REACH_MARGIN)
     eps2 = eps_squared_bound(eps_m)
     counts = np.diff(grid.start)
-    sparse = counts < min_samples if _SHORTCUTS else np.ones(len(counts), dtype=bool)
-    rows = np.where(sparse, counts, 0)
+    rows = counts * (counts < min_samples) if _SHORTCUTS else counts
     slot_base = np.cumsum(rows) - rows
     index = np.int32 if n < 2**31 else np.int64
     buf = np.empty((int(rows.sum()), min(min_samples - 1, _KEPT_NEIGHBOURS)), dtype=index)
+    del counts, rows
     g = grid
     xyz, origin, side, start, cz = g.xyz, g.origin, g.side_m, g.start, g.cz
     col_start, col_keys, dim1 = g.col_start, g.col_keys, g.dims[1]
-    core, found = kernels.core_flags(
-        xyz, origin, side, start, cz, col_start, col_keys, dim1,
-        min_samples, eps2, sure, skip, _SHORTCUTS, slot_base, buf,
-    )  # fmt: skip
-    core_in = np.zeros(n, dtype=bool)
-    core_in[grid.order[core]] = True
-    root = connect_cells(
-        xyz, origin, side, start, core, cz, col_start, col_keys, dim1, eps2, skip, _parts(grid)
-    )
-    attached = kernels.attach_points(
-        xyz, origin, side, g.order, start, core, cz, col_start, col_keys, dim1,
-        eps2, skip, slot_base, buf, found,
-    )  # fmt: skip
-    cell = kernels.cell_of_points(grid.start)
-    labels = kernels.number_by_first_appearance(attached, cell, root, grid.order)
+    with numba.parallel_chunksize(_CHUNK_BLOCKS):
+        core, found = kernels.core_flags(
+            xyz, origin, side, start, cz, col_start, col_keys, dim1,
+            min_samples, eps2, sure, skip, _SHORTCUTS, slot_base, buf,
+        )  # fmt: skip
+    core_in = np.empty(n, dtype=bool)
+    core_in[grid.order] = core
+    with numba.parallel_chunksize(1):
+        root = connect_cells(
+            xyz, origin, side, start, core, cz, col_start, col_keys, dim1, eps2, skip,
+            _parts(grid),
+        )  # fmt: skip
+    with numba.parallel_chunksize(_CHUNK_BLOCKS):
+        point_root = kernels.attach_points(
+            xyz, origin, side, g.order, start, core, cz, col_start, col_keys, dim1,
+            eps2, skip, slot_base, buf, found, root,
+        )  # fmt: skip
+    del buf, found, root
+    labels = kernels.number_by_first_appearance(point_root, grid.order)
     return DbscanResult(labels, core_in)
 
 
@@ -149,10 +158,11 @@ def _parts(grid: Grid) -> npt.NDArray[np.int64]:
 def dbscan_memory_bytes(n_points: int, n_cells: int, min_samples: int) -> int:
     """Working memory of :func:`dbscan` beside its float64 input, at most, in bytes.
 
-    Per point: the sorted copy (24), the input order and cell keys (16), the core flags (2), the
-    attached core point, cell and label steps (8 + 8 + 8 + 4), and for a point of a sparse cell
-    its kept neighbours and count (``4 * min(min_samples - 1, 15) + 8``); per cell: start, key,
-    ``iz``, slot, parent, root and flags (about 60).
+    Per point: the sorted copy (24), the input order (8), the core flags (2), the cluster of
+    each sorted point (8), the labels (4) and, for a point of a sparse cell, its kept neighbours
+    and count (``4 * min(min_samples - 1, 15) + 8``); while the grid is built the cell keys and
+    the sort's copy of them (16) instead. Per cell: start, key, ``iz``, counts, slot, parent,
+    root, flags, first point and number (about 100).
     """
     kept = 4 * min(min_samples - 1, _KEPT_NEIGHBOURS) + 8
-    return (24 + 16 + 2 + 28 + kept) * n_points + 60 * n_cells
+    return (24 + 8 + 2 + 8 + 4 + max(kept, 16)) * n_points + 100 * n_cells

@@ -138,7 +138,7 @@ def connect_cells(
     n_cells = len(start) - 1
     parent = np.arange(n_cells)
     has_core = np.zeros(n_cells, dtype=np.bool_)
-    for c in prange(n_cells):
+    for c in range(n_cells):
         for i in range(start[c], start[c + 1]):
             if core[i]:
                 has_core[c] = True

@@ -278,10 +278,12 @@ def attach_points(
     slot_base: np.ndarray,
     buf: np.ndarray,
     found: np.ndarray,
+    root: np.ndarray,
 ) -> np.ndarray:
-    """(N,) for each sorted point the core point whose cluster it joins: itself when core, its
-    nearest core point within eps when a border point (ties: the lowest input index at equal
-    ``sqrt(d2)``, the distance scikit-learn compares), -1 for noise."""
+    """(N,) for each sorted point the root cell of the cluster it joins (``root``, per cell): its
+    own cell's when core, that of its nearest core point within eps when a border point (ties:
+    the lowest input index at equal ``sqrt(d2)``, the distance scikit-learn compares), -1 for
+    noise."""
     n = xyz.shape[0]
     out = np.full(n, -1, dtype=np.int64)
     width = buf.shape[1]
@@ -295,7 +297,7 @@ def attach_points(
             for c in range(col_start[col], col_start[col + 1]):
                 for i in range(start[c], start[c + 1]):
                     if core[i]:
-                        out[i] = i
+                        out[i] = root[c]
                         continue
                     row = slot_base[c] + i - start[c]
                     if found[row] > width:
@@ -304,10 +306,12 @@ def attach_points(
                                 col, col_keys, col_start, dim1, DXY, pos, lo, hi, True
                             )
                             have_columns = True
-                        out[i] = _nearest_by_walk(
+                        q = _nearest_by_walk(
                             i, c, xyz, origin, side, order, start, core, cz, lo, hi, eps2,
                             reach2_skip,
                         )  # fmt: skip
+                        if q >= 0:
+                            out[i] = root[np.searchsorted(start, q, side="right") - 1]
                         continue
                     best_d, best_idx, best_q = np.inf, -1, -1
                     for t in range(found[row]):
@@ -319,38 +323,30 @@ def attach_points(
                             d = np.sqrt((ex * ex + ey * ey) + ez * ez)
                             if _closer(d, order[q], best_d, best_idx):
                                 best_d, best_idx, best_q = d, order[q], q
-                    out[i] = best_q
+                    if best_q >= 0:
+                        out[i] = root[np.searchsorted(start, best_q, side="right") - 1]
     return out
 
 
-@njit(cache=True, parallel=True)
-def cell_of_points(start: np.ndarray) -> np.ndarray:
-    """(N,) the cell of each sorted point."""
-    cell = np.empty(start[-1], dtype=np.int64)
-    for c in prange(len(start) - 1):
-        cell[start[c] : start[c + 1]] = c
-    return cell
-
-
 @njit(cache=True)
-def number_by_first_appearance(
-    attached: np.ndarray, cell: np.ndarray, root: np.ndarray, order: np.ndarray
-) -> np.ndarray:
-    """(N,) int32 labels in the input order: the cluster of each sorted point's attached core
-    point (its cell's root), numbered 0, 1, ... by first appearance; -1 for noise."""
+def number_by_first_appearance(point_root: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """(N,) int32 labels in the input order from the root cell of each sorted point (-1 noise):
+    clusters numbered 0, 1, ... by their first point in the input order."""
     n = len(order)
-    root_in = np.full(n, -1, dtype=np.int64)
+    n_cells = 0
     for s in range(n):
-        if attached[s] >= 0:
-            root_in[order[s]] = root[cell[attached[s]]]
+        n_cells = max(n_cells, point_root[s] + 1)
+    first = np.full(n_cells, n, dtype=np.int64)
+    for s in range(n):
+        r = point_root[s]
+        if r >= 0 and order[s] < first[r]:
+            first[r] = order[s]
+    used = np.flatnonzero(first < n)
+    number = np.full(n_cells, -1, dtype=np.int32)
+    number[used[np.argsort(first[used])]] = np.arange(len(used), dtype=np.int32)
     labels = np.full(n, -1, dtype=np.int32)
-    number = np.full(len(root), -1, dtype=np.int64)
-    next_label = 0
-    for i in range(n):
-        r = root_in[i]
+    for s in range(n):
+        r = point_root[s]
         if r >= 0:
-            if number[r] < 0:
-                number[r] = next_label
-                next_label += 1
-            labels[i] = number[r]
+            labels[order[s]] = number[r]
     return labels
