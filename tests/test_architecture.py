@@ -133,11 +133,7 @@ def test_services_do_not_import_the_web_framework() -> None:
     assert bad == []
 
 
-KNOWN_KNOTS: tuple[tuple[str, ...], ...] = (
-    # report.write_report imports figures (deferred) and figures types its argument as
-    # report.EvaluationReport: untie by handing figures the plain tables it draws (issue 10).
-    ("pipeline.evaluation.figures", "pipeline.evaluation.report"),
-)
+KNOWN_KNOTS: tuple[tuple[str, ...], ...] = ()
 """Cycles known and to be untied. Exact: a new cycle fails, and so does a knot that was untied
 but is still listed here (remove it)."""
 

@@ -356,11 +356,16 @@ def write_report(out_dir: Path | str, report: EvaluationReport) -> dict[str, Pat
             out["tree_map_pairs.csv"] = write_atomic(
                 root / "tree_map_pairs.csv", _csv(pairs, header)
             )
-        out["tree_map.png"] = write_atomic(root / "tree_map.png", figures.tree_map_png(report))
+        maps = {m.name: (m.tree_map, m.tree_map_eval) for m in trackers if m.tree_map}
+        png = figures.tree_map_png(
+            maps, truth=report.world_truth, path_xy=report.path_xy, title=report.title
+        )
+        out["tree_map.png"] = write_atomic(root / "tree_map.png", png)
+    per_method = {m.name: m.bins for m in report.methods}
     out["counts_per_range.png"] = write_atomic(
-        root / "counts_per_range.png", figures.counts_png(report)
+        root / "counts_per_range.png", figures.counts_png(per_method, title=report.title)
     )
     out["errors_per_range.png"] = write_atomic(
-        root / "errors_per_range.png", figures.errors_png(report)
+        root / "errors_per_range.png", figures.errors_png(per_method, title=report.title)
     )
     return out
