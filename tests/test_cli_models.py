@@ -21,7 +21,7 @@ from tests.test_model_runs import tiny_export
 @pytest.mark.slow
 def test_train_detect_track_evaluate_commands(tmp_path: Path) -> None:
     data = tmp_path / "data"
-    export = tiny_export(tmp_path)
+    export = tiny_export(data / "exports")
     sim = tmp_path / "sim"
     generate_sequence(sim, dataclasses.replace(SMALL_SIM, n_frames=48))  # 6 frames
     runtime = Runtime.open(Settings(data_dir=data))

@@ -58,7 +58,7 @@ def tiny_export(root: Path, name: str = "tiny", *, labels: bool = True) -> Path:
     """A KITTI export of two sequences (train 'walk_a', 2 frames; val 'walk_b', 1 frame)."""
     sequences = []
     for seq, indices in (("walk_a", [0, 1]), ("walk_b", [0])):
-        store = ArrayStore(root / "stores" / name / seq)
+        store = ArrayStore(root.parent / f"{root.name}-stores" / name / seq)
         for i in indices:
             store.write_frame(i, trunk_points(i + 10 * len(seq)), kind="sparse")
         frame_labels = tuple(tree_labels() if labels else () for _ in indices)
@@ -95,7 +95,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def test_train_model_registers_metrics_checkpoint_and_progress(
     runtime: Runtime, session: Session, tmp_path: Path
 ) -> None:
-    export = tiny_export(tmp_path)
+    export = tiny_export(runtime.settings.data_dir / "exports")
     messages: list[tuple[float, str]] = []
     run = model_service.train_model(
         session, data_dir=runtime.settings.data_dir, spec=spec(export), actor_id=None,
@@ -123,11 +123,17 @@ def test_bad_input_is_refused_before_anything_is_stored(
     runtime: Runtime, session: Session, tmp_path: Path
 ) -> None:
     data_dir = runtime.settings.data_dir
-    unlabelled = tiny_export(tmp_path, "empty", labels=False)
+    unlabelled = tiny_export(runtime.settings.data_dir / "exports", "empty", labels=False)
     with pytest.raises(InvalidInput, match="has no labels"):
         model_service.check_spec(session, data_dir=data_dir, spec=spec(unlabelled))
     with pytest.raises(InvalidInput, match="neither a dataset name nor an export folder"):
         model_service.check_spec(session, data_dir=data_dir, spec=spec(tmp_path / "nowhere"))
+    outside = tiny_export(tmp_path, "outside")
+    with pytest.raises(InvalidInput, match="must lie inside an export root"):
+        model_service.check_spec(session, data_dir=data_dir, spec=spec(outside))
+    model_service.check_spec(
+        session, data_dir=data_dir, spec=spec(outside), export_roots=[tmp_path]
+    )
     session.add(Dataset(name="gone", path="exports/gone"))
     session.commit()
     with pytest.raises(InvalidInput, match="dataset 'gone' was deleted"):
@@ -135,7 +141,7 @@ def test_bad_input_is_refused_before_anything_is_stored(
             session, data_dir=data_dir, spec=model_service.TrainSpec(name="m", exports=["gone"])
         )
     if not torch.cuda.is_available():
-        export = tiny_export(tmp_path)
+        export = tiny_export(runtime.settings.data_dir / "exports")
         with pytest.raises(InvalidInput, match="CUDA was requested"):
             model_service.train_model(
                 session, data_dir=data_dir, spec=spec(export, device="cuda"), actor_id=None
@@ -246,7 +252,7 @@ def test_parse_frames_refuses(text: str) -> None:
 def test_training_job_end_to_end_through_the_worker(
     runtime: Runtime, session: Session, tmp_path: Path
 ) -> None:
-    export = tiny_export(tmp_path)
+    export = tiny_export(runtime.settings.data_dir / "exports")
     run, job = model_service.launch_training(
         session, data_dir=runtime.settings.data_dir, spec=spec(export, name="jobbed", epochs=1),
         actor_id=None, actor_role=None,
@@ -274,7 +280,7 @@ def test_cancelling_the_training_job_stops_after_a_checkpoint(
 
     from app.jobs.worker import WorkerThread
 
-    export = tiny_export(tmp_path)
+    export = tiny_export(runtime.settings.data_dir / "exports")
     run, job = model_service.launch_training(
         session, data_dir=runtime.settings.data_dir, spec=spec(export, name="stop", epochs=500),
         actor_id=None, actor_role=None,
@@ -307,8 +313,9 @@ def test_cancelling_the_training_job_stops_after_a_checkpoint(
 def test_a_run_whose_job_was_cancelled_while_queued_shows_cancelled(
     runtime: Runtime, session: Session, tmp_path: Path
 ) -> None:
+    export = tiny_export(runtime.settings.data_dir / "exports")
     _run, job = model_service.launch_training(
-        session, data_dir=runtime.settings.data_dir, spec=spec(tiny_export(tmp_path), name="q"),
+        session, data_dir=runtime.settings.data_dir, spec=spec(export, name="q"),
         actor_id=None, actor_role=None,
     )  # fmt: skip
     job_service.request_cancel(session, job_id=job.id or 0, actor_id=None)

@@ -21,7 +21,8 @@ def _body(export: Path, name: str = "api-m") -> dict[str, object]:
 def test_leads_train_annotators_cannot_then_metrics_download_delete(
     client: TestClient, users: dict[Role, User], tmp_path: Path
 ) -> None:
-    export = tiny_export(tmp_path)
+    runtime: Runtime = client.app.state.runtime  # type: ignore[attr-defined]
+    export = tiny_export(runtime.settings.data_dir / "exports")
     annotator = bearer(client, "annotator")
     lead = bearer(client, "lead")
     refused = client.post("/api/models/train", json=_body(export), headers=annotator)
@@ -41,7 +42,6 @@ def test_leads_train_annotators_cannot_then_metrics_download_delete(
     again = client.post("/api/models/train", json=_body(export), headers=lead)
     assert again.status_code == 409
 
-    runtime: Runtime = client.app.state.runtime  # type: ignore[attr-defined]
     assert Worker(engine=runtime.engine, settings=runtime.settings).run_once() is not None
     model = client.get(f"/api/models/{model_id}", headers=annotator).json()
     assert model["status"] == "ready" and model["epochs_done"] == 1

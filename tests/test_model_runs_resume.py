@@ -21,7 +21,7 @@ from tests.test_worker_processes import _spawn, _wait
 def test_sigkilled_training_resumes_from_the_last_checkpoint(
     runtime: Runtime, session: Session, tmp_path: Path
 ) -> None:
-    export = tiny_export(tmp_path)
+    export = tiny_export(runtime.settings.data_dir / "exports")
     run, job = model_service.launch_training(
         session, data_dir=runtime.settings.data_dir, spec=spec(export, name="kill", epochs=3),
         actor_id=None, actor_role=None,

@@ -46,7 +46,10 @@ def _bar(total_label: str) -> detection_service.ProgressCallback:
 
 
 def train(
-    exports: Annotated[list[str], typer.Argument(help="KITTI export folders (or dataset names).")],
+    exports: Annotated[
+        list[str],
+        typer.Argument(help="KITTI export folders inside an export root, or dataset names."),
+    ],
     model: Annotated[Literal["bev", "pointrcnn"], typer.Option("--model", help="Detector family.")],
     name: Annotated[str, typer.Option("--name", help="Register the model under this name.")],
     epochs: Annotated[int | None, typer.Option(help="Epochs (default: the family's).")] = None,
@@ -72,15 +75,19 @@ def train(
         typer.echo(f"{name}: {message} ({fraction:.0%})", err=True)
 
     with _session() as (runtime, session):
+        roots = runtime.settings.allowed_export_roots
         existing = model_service.get_model_by_name(session, name=name, missing_ok=True)
         if existing is None:
-            model_service.check_spec(session, data_dir=runtime.settings.data_dir, spec=spec)
+            model_service.check_spec(
+                session, data_dir=runtime.settings.data_dir, spec=spec, export_roots=roots
+            )
         run = model_service.train_model(
             session,
             data_dir=runtime.settings.data_dir,
             spec=spec,
             actor_id=None,
             on_progress=progress,
+            export_roots=roots,
         )
         summary = (
             f"model {run.name} ({run.kind}): {run.status}, {run.epochs_done} epochs in "

@@ -63,9 +63,14 @@ def models_dir(data_dir: Path, name: str) -> Path:
 
 
 def _resolve_exports(
-    session: Session, data_dir: Path, spec: TrainSpec
+    session: Session, data_dir: Path, spec: TrainSpec, export_roots: list[Path] | None
 ) -> list[tuple[int | None, Path]]:
-    """``(dataset id or None, export folder)`` per entry; :class:`InvalidInput` for bad ones."""
+    """``(dataset id or None, export folder)`` per entry; :class:`InvalidInput` for bad ones.
+
+    An entry is a registered dataset's name, or an export folder that lies inside one of
+    ``export_roots`` (default ``[data_dir / "exports"]``, the folders exports are written to).
+    """
+    roots = [Path(r).expanduser().resolve() for r in (export_roots or [data_dir / "exports"])]
     out: list[tuple[int | None, Path]] = []
     for entry in spec.exports:
         dataset = session.exec(select(Dataset).where(Dataset.name == entry)).first()
@@ -81,6 +86,9 @@ def _resolve_exports(
         folder = Path(entry).expanduser()
         if not folder.is_dir():
             raise InvalidInput(f"{entry!r} is neither a dataset name nor an export folder")
+        if not any(folder.resolve().is_relative_to(root) for root in roots):
+            allowed = ", ".join(str(r) for r in roots)
+            raise InvalidInput(f"export folder {folder} must lie inside an export root ({allowed})")
         if not (folder / "manifest.json").is_file():
             raise InvalidInput(f"{folder} is not a KITTI export of this product (no manifest.json)")
         registered = _dataset_at(session, data_dir, folder)
@@ -113,12 +121,14 @@ def _device(name: str) -> str:
         raise InvalidInput(str(exc)) from exc
 
 
-def check_spec(session: Session, *, data_dir: Path, spec: TrainSpec) -> None:
+def check_spec(
+    session: Session, *, data_dir: Path, spec: TrainSpec, export_roots: list[Path] | None = None
+) -> None:
     """Everything that can be checked before training: :class:`InvalidInput` / :class:`Conflict`."""
     existing = get_model_by_name(session, name=spec.name, missing_ok=True)
     if existing is not None:
         raise Conflict(f"a model named {spec.name!r} already exists")
-    _resolve_exports(session, data_dir, spec)
+    _resolve_exports(session, data_dir, spec, export_roots)
     _device(spec.device)
     _train_config(spec)
 
@@ -130,9 +140,10 @@ def launch_training(
     spec: TrainSpec,
     actor_id: int | None,
     actor_role: Role | None,
+    export_roots: list[Path] | None = None,
 ) -> tuple[ModelRun, Job]:
     """Check the spec, queue a ``model.train`` job and register the run (queued). Commits."""
-    check_spec(session, data_dir=data_dir, spec=spec)
+    check_spec(session, data_dir=data_dir, spec=spec, export_roots=export_roots)
     job = job_service.enqueue(
         session,
         kind="model.train",
@@ -140,16 +151,22 @@ def launch_training(
         actor_id=actor_id,
         actor_role=actor_role,
     )
-    run = _new_run(session, data_dir, spec, actor_id=actor_id, job_id=job.id)
+    run = _new_run(session, data_dir, spec, export_roots, actor_id=actor_id, job_id=job.id)
     session.commit()
     session.refresh(run)
     return run, job
 
 
 def _new_run(
-    session: Session, data_dir: Path, spec: TrainSpec, *, actor_id: int | None, job_id: int | None
+    session: Session,
+    data_dir: Path,
+    spec: TrainSpec,
+    export_roots: list[Path] | None,
+    *,
+    actor_id: int | None,
+    job_id: int | None,
 ) -> ModelRun:
-    exports = _resolve_exports(session, data_dir, spec)
+    exports = _resolve_exports(session, data_dir, spec, export_roots)
     run = ModelRun(
         name=spec.name,
         kind=spec.kind,
@@ -173,11 +190,17 @@ def _new_run(
 
 
 def _run_for(
-    session: Session, data_dir: Path, spec: TrainSpec, *, actor_id: int | None, job_id: int | None
+    session: Session,
+    data_dir: Path,
+    spec: TrainSpec,
+    export_roots: list[Path] | None,
+    *,
+    actor_id: int | None,
+    job_id: int | None,
 ) -> ModelRun:
     run = get_model_by_name(session, name=spec.name, missing_ok=True)
     if run is None:
-        return _new_run(session, data_dir, spec, actor_id=actor_id, job_id=job_id)
+        return _new_run(session, data_dir, spec, export_roots, actor_id=actor_id, job_id=job_id)
     if run.status == ModelRunStatus.ready:
         raise Conflict(f"model {spec.name!r} is already trained")
     if run.job_id != job_id or run.kind != spec.kind:
@@ -214,6 +237,7 @@ def train_model(
     job_id: int | None = None,
     on_progress: TrainProgress | None = None,
     should_stop: Callable[[], bool] | None = None,
+    export_roots: list[Path] | None = None,
 ) -> ModelRun:
     """Train (or resume training) the model ``spec.name``. Commits after every epoch.
 
@@ -225,10 +249,10 @@ def train_model(
     """
     from pipeline.detectors.training import train
 
-    exports = _resolve_exports(session, data_dir, spec)
+    exports = _resolve_exports(session, data_dir, spec, export_roots)
     device = _device(spec.device)
     config = _train_config(spec)
-    run = _run_for(session, data_dir, spec, actor_id=actor_id, job_id=job_id)
+    run = _run_for(session, data_dir, spec, export_roots, actor_id=actor_id, job_id=job_id)
     out_dir = models_dir(data_dir, spec.name)
     run.status = ModelRunStatus.training
     run.device = device

@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
 
 class TrackerParams(BaseModel):
-    """The tracker's parameters (:class:`pipeline.tracking.TrackerConfig`; defaults: the paper's)."""
+    """The tracker's parameters (:class:`pipeline.tracking.TrackerConfig`, the paper's defaults)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 

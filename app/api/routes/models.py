@@ -51,7 +51,7 @@ def train_model(
     """Check the spec now (4xx on bad input), register the model and queue its training."""
     run, job = model_service.launch_training(
         session, data_dir=runtime.settings.data_dir, spec=body, actor_id=lead.id,
-        actor_role=Role(lead.role),
+        actor_role=Role(lead.role), export_roots=runtime.settings.allowed_export_roots,
     )  # fmt: skip
     return TrainLaunched(
         model=ModelRunPublic.model_validate(run), job=JobPublic.model_validate(job)

@@ -33,6 +33,7 @@ def train(ctx: JobContext, params: model_service.TrainSpec) -> dict[str, Any]:
             job_id=ctx.job_id,
             on_progress=progress,
             should_stop=lambda: ctx.cancelled,
+            export_roots=ctx.settings.allowed_export_roots,
         )
         result = {
             "model_run_id": run.id,
