@@ -27,7 +27,10 @@ from app.api.routes import (
     users,
 )
 from app.api.routes.review_view import LazyReviewHub, ReviewHubPort
+from app.api.security import SecurityHeadersMiddleware, document_error_bodies
 from app.runtime import Runtime
+from app.services.auth import LoginThrottle
+from app.services.storage import sweep_orphans
 from app.settings import Settings, get_settings
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
@@ -58,6 +61,12 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = Runtime.open(resolved)
         app.state.runtime = runtime
+        # Staging folders of ingests and exports that a killed process left behind.
+        sweep_orphans(
+            sequences_dir=resolved.sequences_dir,
+            export_roots=resolved.allowed_export_roots,
+            older_than_s=resolved.orphan_grace_s,
+        )
         if run_worker:
             runtime.start_worker()
         # The review hub (viser servers of the 3-D review view) is built on first use.
@@ -75,6 +84,13 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         lifespan=lifespan,
     )
     install_error_handlers(app)
+    document_error_bodies(app)
+    app.add_middleware(SecurityHeadersMiddleware)
+    app.state.login_throttle = LoginThrottle(
+        max_per_user=resolved.login_max_failures_per_user,
+        max_per_address=resolved.login_max_failures_per_address,
+        window_s=resolved.login_window_s,
+    )
     for module in (
         health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit,
         models, evaluations,

@@ -15,6 +15,8 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from pipeline.ingest.limits import IngestLimits
+
 SECRET_KEY_FILE = "secret_key"
 DATABASE_FILE = "arborist.db"
 
@@ -59,6 +61,36 @@ class Settings(BaseSettings):
         default_factory=list,
         description="Folders the API may ingest from (the CLI may ingest from anywhere); "
         "default: <data_dir>/incoming.",
+    )
+    export_roots: list[Path] = Field(
+        default_factory=list,
+        description="Folders dataset exports may be written into (API, jobs and CLI alike); "
+        "default: <data_dir>/exports. An export's out_dir must lie strictly inside one.",
+    )
+    max_points_per_frame: int = Field(
+        default=20_000_000,
+        ge=1,
+        description="Ingest: most points one frame may hold (checked from file headers first).",
+    )
+    max_recording_bytes: int = Field(
+        default=64 * 1024**3,
+        ge=1,
+        description="Ingest: most bytes the stored arrays of one recording may take.",
+    )
+    orphan_grace_s: float = Field(
+        default=600.0,
+        ge=0,
+        description="Staging folders (sequences/.incoming-*, exports/.*.tmp-*) untouched for longer "
+        "are removed at start-up and by `arborist storage gc`.",
+    )
+    login_max_failures_per_user: int = Field(
+        default=10, ge=1, description="Failed logins of one user name per window before 429."
+    )
+    login_max_failures_per_address: int = Field(
+        default=30, ge=1, description="Failed logins from one client address per window before 429."
+    )
+    login_window_s: float = Field(
+        default=300.0, gt=0, description="Window of the login throttle, seconds."
     )
     viewer_lod_points: int = Field(
         default=300_000,
@@ -105,6 +137,20 @@ class Settings(BaseSettings):
         return self.data_dir / "exports"
 
     @property
+    def allowed_export_roots(self) -> list[Path]:
+        """Resolved folders exports may be written into; the first is the default."""
+        roots = self.export_roots or [self.exports_dir]
+        return [Path(r).expanduser().resolve() for r in roots]
+
+    @property
+    def ingest_limits(self) -> IngestLimits:
+        """The ingest limits of these settings."""
+        return IngestLimits(
+            max_points_per_frame=self.max_points_per_frame,
+            max_recording_bytes=self.max_recording_bytes,
+        )
+
+    @property
     def models_dir(self) -> Path:
         return self.data_dir / "models"
 
@@ -112,6 +158,8 @@ class Settings(BaseSettings):
         """Create the data directory layout (idempotent)."""
         for path in (self.data_dir, self.sequences_dir, self.exports_dir, self.models_dir):
             path.mkdir(parents=True, exist_ok=True)
+        for root in self.export_roots:  # configured by an admin: created like the default one
+            Path(root).expanduser().mkdir(parents=True, exist_ok=True)
 
     def load_secret_key(self) -> str:
         """The secret key: from the settings, or from ``<data_dir>/secret_key``, created on first run.

@@ -23,6 +23,8 @@ import numpy.typing as npt
 from sqlmodel import Session
 
 from app.db.engine import session_scope
+from app.models import Role
+from app.services import auth as auth_service
 from app.services import review
 from app.services.errors import Conflict, DomainError
 from labeler.display import DisplayExtras
@@ -238,9 +240,16 @@ class ClientSession:
         labels_version: int | None = None,
         body: Callable[[T], str] | None = None,
     ) -> T | None:
-        """Run one service call; acknowledge only after it committed. None when it was refused."""
+        """Run one service call; acknowledge only after it committed. None when it was refused.
+
+        The user is checked again first (still active, still signed in) and acts with the role
+        they have now, not the one they had when the view connected.
+        """
         try:
             with session_scope(self.scene.engine) as session:
+                user = auth_service.signed_in_user(session, user_id=self.actor.user_id)
+                if user.role != self.actor.role:
+                    self.actor = Actor(self.actor.user_id, self.actor.username, Role(user.role))
                 result = call(session)
         except Conflict as exc:
             before = self.state

@@ -200,14 +200,14 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
         (("review", "w", "--accept-proposed"), "accepted"),
         (("labels", "w"), "boxes in"),
         (("sparsify", "w"), "sparsified w"),
-        (("export", "w", "--out", str(tmp_path / "kitti")), "exported kitti"),
+        (("export", "w", "--out", "kitti"), "exported kitti"),
         (("baseline", "w", "--min-cluster-points", "300"), "detections in 20 frames"),
     ]
     for args, expected in steps:
         result = run_cli(data, *args)
         assert result.returncode == 0, (args, result.stderr)
         assert expected in result.stdout, (args, result.stdout)
-    assert (tmp_path / "kitti" / "ImageSets" / "train.txt").read_text().count("\n") == 20
+    assert (data / "exports" / "kitti" / "ImageSets" / "train.txt").read_text().count("\n") == 20
     sparse_files = sorted((data / "sequences" / "1").rglob("sparse/*.npy"))
     assert len(sparse_files) == 20
     sparse_before = [f.read_bytes() for f in sparse_files]
@@ -237,5 +237,5 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
     missing = run_cli(data, "labels", "nope")
     assert missing.returncode == 1
     assert "no sequence named 'nope'" in missing.stderr
-    again = run_cli(data, "export", "w", "--out", str(tmp_path / "kitti"))
+    again = run_cli(data, "export", "w", "--out", "kitti")
     assert again.returncode == 1

@@ -54,7 +54,7 @@ def test_cluster_review_labels_sparsify_export(
         params=labeling.SparsifyParams(), actor_id=None,
     )  # fmt: skip
     assert total > 0
-    out = tmp_path / "export"
+    out = data_dir / "exports" / "export"  # exports go inside the data directory's exports/
     params = exports.ExportParams(name="ds1", sequences=[sequence.name], out_dir=str(out))
     dataset = exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
     assert dataset.frame_count == sequence.frame_count
@@ -94,10 +94,10 @@ def test_stale_labels_and_changed_map_are_refused(
         session, cluster_id=first.id or 0, action=review.ReviewAction.delete,
         version=first.version, actor_id=None, actor_role=Role.annotator,
     )  # fmt: skip
-    params = exports.ExportParams(name="ds", sequences=[sequence.name], out_dir=str(tmp_path / "x"))
+    params = exports.ExportParams(name="ds", sequences=[sequence.name], out_dir="x")
     with pytest.raises(InvalidInput, match="reviewed after its labels"):
         exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
-    assert not (tmp_path / "x").exists()
+    assert not (data_dir / "exports" / "x").exists()
     mapping.fuse_sequence(
         session, data_dir=data_dir, sequence_id=sequence.id or 0,
         params=mapping.FuseParams(max_range_m=5.0), actor_id=None,

@@ -65,6 +65,7 @@ def test_every_tree_is_found_and_no_cluster_is_false(report: QualityReport) -> N
     assert report.trees >= 6, report.summary()
     assert report.recall >= 0.97, report.summary()
     assert report.false_clusters == 0, report.summary()
+    assert report.ground_used == "ransac", report.summary()  # the plane passed its check
 
 
 def test_labels_of_near_trees_lie_within_a_decimetre(report: QualityReport) -> None:

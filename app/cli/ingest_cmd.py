@@ -74,6 +74,7 @@ def ingest(
                 actor_id=None,
                 executor=executor,
                 on_progress=progress,
+                limits=runtime.settings.ingest_limits,
             )
     except DomainError as exc:
         bar.close()

@@ -16,6 +16,7 @@ from app.cli import (
     model_cmd,
     pipeline_cmd,
     simulate_cmd,
+    storage_cmd,
     user_cmd,
 )
 from app.cli.common import fail, open_runtime
@@ -30,6 +31,7 @@ app = typer.Typer(
 app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
+app.add_typer(storage_cmd.app, name="storage")
 app.command("ingest")(ingest_cmd.ingest)
 app.command("simulate")(simulate_cmd.simulate)
 app.command("fuse")(pipeline_cmd.fuse)

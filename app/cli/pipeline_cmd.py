@@ -249,7 +249,14 @@ def sparsify(
 
 def export(
     names: Annotated[list[str], typer.Argument(help="Sequence names, in output order.")],
-    out: Annotated[Path, typer.Option("--out", help="Output folder (must not exist).")],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out",
+            help="Output folder (must not exist): a name or relative path inside the data "
+            "directory's exports/ folder, or a path inside ARBORIST_EXPORT_ROOTS.",
+        ),
+    ],
     dataset_name: Annotated[
         str | None, typer.Option("--dataset-name", help="Default: the folder's name.")
     ] = None,
@@ -277,10 +284,11 @@ def export(
             actor_id=None,
             executor=executor,
             on_progress=progress,
+            export_roots=runtime.settings.allowed_export_roots,
         )
     typer.echo(
         f"exported {dataset.name}: {dataset.frame_count} frames, {dataset.label_count} labels "
-        f"to {out}"
+        f"to {dataset.path}"
     )
 
 

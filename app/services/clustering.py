@@ -1,5 +1,9 @@
 """Clustering runs: each run of a sequence's map is a new ClusterSet; review work carries over.
 
+A run's ``params`` hold the parameters, the ground actually used (``ground_used``: ``"terrain"``
+when the RANSAC plane failed its check) and a one-line ``summary`` that says what was found, or
+why nothing was.
+
 A new run never touches an earlier run. Decisions made on the previous run (accepted, deleted, or
 drawn by hand) are carried to the new run's matching clusters (same tree: their footprints overlap),
 and hand-drawn clusters without a match are re-created from the new map's points inside their box.
@@ -123,7 +127,12 @@ def cluster_sequence(
     cluster_set = ClusterSet(
         sequence_id=sequence_id,
         algorithm="dbscan",
-        params={**params.model_dump(), "map_sha256": sequence.map_params.get("sha256")},
+        params={
+            **params.model_dump(),
+            "map_sha256": sequence.map_params.get("sha256"),
+            "ground_used": result.ground_used,  # "terrain" when the RANSAC plane was rejected
+            "summary": result.summary(config),
+        },
         parent_id=previous.id if previous else None,
         job_id=job_id,
         created_by_id=actor_id,
@@ -156,6 +165,7 @@ def cluster_sequence(
                 "sequence_id": sequence_id,
                 "proposed": sum(r.status == ClusterStatus.proposed for r in rows),
                 "candidates": sum(r.status == ClusterStatus.candidate for r in rows),
+                "summary": cluster_set.params["summary"],
                 **carried,
             },
         )

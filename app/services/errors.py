@@ -42,3 +42,19 @@ class PermissionDenied(DomainError):
 
 class StorageCorrupt(DomainError):
     """Stored array data is missing, truncated or altered (500 with a clear message)."""
+
+
+class TooManyAttempts(DomainError):
+    """Too many failed attempts in a short time (429 with ``Retry-After``)."""
+
+    def __init__(self, detail: str, *, retry_after_s: int) -> None:
+        super().__init__(detail)
+        self.retry_after_s = retry_after_s
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Rebuilt through the constructor, whose second argument is keyword-only.
+        return (_too_many_attempts, (self.detail, self.retry_after_s))
+
+
+def _too_many_attempts(detail: str, retry_after_s: int) -> TooManyAttempts:
+    return TooManyAttempts(detail, retry_after_s=retry_after_s)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlmodel import Session, col, select
 
 from app import __version__
@@ -24,6 +25,9 @@ from pipeline.io.sequence_records import Calibration
 from pipeline.labels import labels_from_array
 
 IMAGE_DIRS = ("left", "image_2")
+NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
+"""Names of datasets and of each folder of ``out_dir``: like sequence names, never ``.``/``..``."""
+_NAME = re.compile(NAME_PATTERN)
 
 
 class ExportParams(BaseModel):
@@ -31,12 +35,70 @@ class ExportParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field(min_length=1, max_length=128, pattern=NAME_PATTERN)
     sequences: list[str] = Field(min_length=1, description="Sequence names, in output order.")
     split: Literal["by_sequence", "all_train"] = "by_sequence"
     val_sequences: list[str] = Field(default_factory=list)
     val_fraction: float = Field(default=0.2, ge=0, lt=1)
-    out_dir: str | None = Field(default=None, description="Default: <data dir>/exports/<name>.")
+    out_dir: str | None = Field(
+        default=None,
+        max_length=1024,
+        description="Default: <data dir>/exports/<name>. A relative path is taken inside the first "
+        "export root; an absolute one must lie strictly inside an export root "
+        "(ARBORIST_EXPORT_ROOTS). Every folder name follows the dataset name rule: no '.', '..'.",
+    )
+
+    @field_validator("out_dir")
+    @classmethod
+    def _no_dot_folders(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                _folder_parts(value)
+            except InvalidInput as exc:
+                raise ValueError(exc.detail) from None
+        return value
+
+
+def _folder_parts(wanted: str) -> tuple[bool, list[str]]:
+    """``(absolute, folder names)`` of an export path; InvalidInput for a name that is not allowed."""
+    if "\x00" in wanted or "\\" in wanted or not wanted.strip():
+        raise InvalidInput("out_dir: not a usable path")
+    absolute = wanted.startswith("/")
+    parts = wanted.strip("/").split("/") if wanted.strip("/") else []
+    for part in parts:
+        if not _NAME.match(part) or len(part) > 128:
+            raise InvalidInput(
+                f"out_dir: folder name {part[:32]!r} is not allowed (letters, digits, '_', '-' "
+                "and '.', not starting with '.'; no '.' or '..')"
+            )
+    return absolute, parts
+
+
+def resolve_export_dir(*, name: str, out_dir: str | None, export_roots: list[Path]) -> Path:
+    """Where an export goes: strictly inside one of ``export_roots`` (resolved), else InvalidInput.
+
+    Nothing is created. Refused: ``.``, ``..``, empty or hidden folder names, NUL bytes and
+    backslashes, a path that leaves its root (through a symbolic link), and a root itself. A
+    relative ``out_dir`` (or none: ``name``) is taken inside the first root.
+    """
+    if not export_roots:
+        raise InvalidInput("no export folders are configured")
+    roots = [Path(r).expanduser().resolve() for r in export_roots]
+    absolute, parts = _folder_parts(name if out_dir is None else out_dir)
+    root = roots[0]
+    if absolute:
+        path = Path("/", *parts)
+        found = next((r for r in roots if path == r or r in path.parents), None)
+        if found is None:
+            allowed = ", ".join(str(r) for r in roots)
+            raise InvalidInput(f"out_dir must lie inside an export folder ({allowed})")
+        root, parts = found, list(path.relative_to(found).parts)
+    if not parts:
+        raise InvalidInput("out_dir must name a folder inside the export folder, not the folder")
+    resolved = root.joinpath(*parts).resolve()  # a symbolic link on the way must not lead out
+    if root not in resolved.parents:
+        raise InvalidInput("out_dir leaves the export folder (through a symbolic link)")
+    return resolved
 
 
 def _calibration(sequence: Sequence) -> Calibration:
@@ -86,8 +148,19 @@ def export_dataset(
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
     job_id: int | None = None,
+    export_roots: list[Path] | None = None,
 ) -> Dataset:
-    """Write the export and record it. Commits."""
+    """Write the export and record it. Commits.
+
+    ``export_roots`` (default ``[data_dir / "exports"]``) are the folders the export may be written
+    into (see :func:`resolve_export_dir`); a destination outside them is refused before anything is
+    read or created.
+    """
+    out_dir = resolve_export_dir(
+        name=params.name,
+        out_dir=params.out_dir,
+        export_roots=export_roots if export_roots is not None else [data_dir / "exports"],
+    )
     if session.exec(select(Dataset).where(Dataset.name == params.name)).first() is not None:
         raise Conflict(f"a dataset named {params.name!r} already exists")
     if len(set(params.sequences)) != len(params.sequences):
@@ -111,7 +184,6 @@ def export_dataset(
                 image_paths=_images(sequence, n),
             )
         )
-    out_dir = Path(params.out_dir) if params.out_dir else data_dir / "exports" / params.name
     try:
         config = ExportConfig(
             split=params.split,

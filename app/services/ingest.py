@@ -9,6 +9,7 @@ as it was.
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import uuid
 from collections.abc import Callable, Mapping
@@ -23,16 +24,50 @@ from app.services import audit
 from app.services import jobs as job_service
 from app.services.errors import Conflict, InvalidInput, PermissionDenied
 from pipeline.executor import Executor
+from pipeline.ingest.confine import check_confined
+from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.open import open_source
 from pipeline.ingest.run import IngestSummary, ingest_source
 from pipeline.ingest.source import SequenceSource
 
 log = logging.getLogger(__name__)
 
+MAX_TOKEN_CHARS = 16
+"""Longest quoted piece of a recording's contents an error message may repeat."""
+MAX_MESSAGE_CHARS = 400
+_QUOTED = re.compile(r"(['\"])(.*?)\1")
+
+
+def safe_message(exc: BaseException) -> str:
+    """One line describing ``exc`` that repeats at most a short, escaped token of file contents.
+
+    Readers' messages name the file and the problem; some quote the offending value (``got
+    'abc'``) or, for YAML, a snippet of the file. Only the first line is kept, quoted tokens are
+    cut to :data:`MAX_TOKEN_CHARS`, control and non-ASCII characters are escaped.
+    """
+    lines = str(exc).strip().splitlines()
+    first = lines[0] if lines else type(exc).__name__
+
+    def shorten(match: re.Match[str]) -> str:
+        quote, inner = match.group(1), match.group(2)
+        if len(inner) <= MAX_TOKEN_CHARS:
+            return match.group(0)
+        return f"{quote}{inner[:MAX_TOKEN_CHARS]}...{quote}"
+
+    text = _QUOTED.sub(shorten, first)
+    text = text.encode("ascii", "backslashreplace").decode("ascii")
+    text = "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in text)
+    if len(text) > MAX_MESSAGE_CHARS:
+        text = text[:MAX_MESSAGE_CHARS] + "..."
+    return text
+
+
 ProgressCallback = Callable[[int, int], None]
 
 
 def _validated_name(name: str, source: str, description: str) -> SequenceCreate:
+    if name.startswith("."):  # "." and ".." above all: names stay usable as folder names
+        raise InvalidInput("invalid sequence: name: must not start with '.'")
     try:
         return SequenceCreate(name=name, source=source, description=description)
     except ValidationError as exc:
@@ -42,6 +77,8 @@ def _validated_name(name: str, source: str, description: str) -> SequenceCreate:
 
 def check_import_path(path: Path, allowed_roots: list[Path]) -> Path:
     """``path`` resolved, if it lies inside one of ``allowed_roots``; else PermissionDenied."""
+    if "\x00" in str(path):
+        raise InvalidInput("path: contains a NUL byte")
     resolved = Path(path).expanduser().resolve()
     for root in allowed_roots:
         if resolved == root or root in resolved.parents:
@@ -50,14 +87,37 @@ def check_import_path(path: Path, allowed_roots: list[Path]) -> Path:
     raise PermissionDenied(f"{resolved} is outside the import folders ({allowed})")
 
 
+def import_root_of(path: Path, allowed_roots: list[Path]) -> Path:
+    """The import folder that holds ``path`` (checked with :func:`check_import_path`)."""
+    resolved = check_import_path(path, allowed_roots)
+    return next(r for r in allowed_roots if resolved == r or r in resolved.parents)
+
+
 def open_recording(
-    path: Path, fmt: str = "auto", options: Mapping[str, Any] | None = None
+    path: Path,
+    fmt: str = "auto",
+    options: Mapping[str, Any] | None = None,
+    *,
+    confine_to: Path | None = None,
+    limits: IngestLimits | None = None,
 ) -> SequenceSource:
-    """Open a recording; malformed input becomes InvalidInput naming the file and the problem."""
+    """Open a recording; malformed input becomes InvalidInput naming the file and the problem.
+
+    Every file of the recording must resolve inside ``confine_to`` (default: the recording folder
+    itself, or the folder of a recording file): a symbolic link leading out is refused.
+    """
+    given = Path(path)
+    if "\x00" in str(given):
+        raise InvalidInput("path: contains a NUL byte")
+    root, what = confine_to, "the import folder"
+    if root is None:
+        root = given.resolve() if given.is_dir() else given.resolve().parent
+        what = "the sequence folder"
     try:
-        return open_source(Path(path), fmt, options)
+        check_confined(given, root, what=what)
+        return open_source(given, fmt, options, limits=limits)
     except ValueError as exc:
-        raise InvalidInput(str(exc)) from exc
+        raise InvalidInput(safe_message(exc)) from exc
 
 
 def ingest_sequence(
@@ -73,8 +133,15 @@ def ingest_sequence(
     actor_id: int | None,
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
+    allowed_roots: list[Path] | None = None,
+    limits: IngestLimits | None = None,
 ) -> Sequence:
     """Ingest the recording at ``path`` as sequence ``name``. Commits once, at the end.
+
+    With ``allowed_roots`` (API-launched ingests) ``path`` must lie inside one of them and every
+    file of the recording must resolve inside that folder; without (the CLI) every file must
+    resolve inside the recording itself. ``limits`` (default :class:`IngestLimits`) bound points
+    per frame, bytes per recording and coordinates.
 
     Raises
     ------
@@ -83,18 +150,23 @@ def ingest_sequence(
     InvalidInput
         The recording is malformed (the message names the file) or the name is invalid.
     """
+    if "\x00" in str(path):
+        raise InvalidInput("path: contains a NUL byte")
     data = _validated_name(name, str(Path(path).expanduser().resolve()), description)
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
-    source = open_recording(path, fmt, options)
+    root = import_root_of(Path(path), allowed_roots) if allowed_roots is not None else None
+    source = open_recording(path, fmt, options, confine_to=root, limits=limits)
     sequences_dir.mkdir(parents=True, exist_ok=True)
     staging = sequences_dir / f".incoming-{uuid.uuid4().hex}"
     final: Path | None = None
     try:
         try:
-            summary = ingest_source(source, staging, executor=executor, on_progress=on_progress)
+            summary = ingest_source(
+                source, staging, executor=executor, on_progress=on_progress, limits=limits
+            )
         except ValueError as exc:
-            raise InvalidInput(str(exc)) from exc
+            raise InvalidInput(safe_message(exc)) from exc
         sequence = _add_rows(session, data, source, summary, actor_id)
         final = sequences_dir / str(sequence.id)
         if final.exists():  # left behind by a deleted sequence whose id SQLite reused
@@ -191,19 +263,22 @@ def enqueue_ingest(
     allowed_roots: list[Path],
     actor_id: int | None,
     actor_role: Role | None,
+    limits: IngestLimits | None = None,
 ) -> Job:
-    """Validate what can be checked cheaply (folder, name, structure), then queue the ingest job."""
+    """Validate what can be checked cheaply (folder, name, structure, links, sizes from headers),
+    then queue the ingest job."""
     resolved = check_import_path(Path(path), allowed_roots)
+    root = import_root_of(resolved, allowed_roots)
     data = _validated_name(name, str(resolved), description)
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
-    source = open_recording(resolved, fmt, options)
+    source = open_recording(resolved, fmt, options, confine_to=root, limits=limits)
     preflight = getattr(source, "preflight", None)
     if callable(preflight):  # formats that can check every frame cheaply do so before queuing
         try:
             preflight()
         except ValueError as exc:
-            raise InvalidInput(str(exc)) from exc
+            raise InvalidInput(safe_message(exc)) from exc
     return job_service.enqueue(
         session,
         kind="sequence.ingest",

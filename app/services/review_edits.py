@@ -43,6 +43,9 @@ from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 
 MAX_PARTS = 8
 KMEANS_ITERATIONS = 100
+MAX_DRAWN_BOX_SIDE_M = 100.0
+"""Largest side of a drawn tree box, metres (a 1e308 m box is a mistake, not a tree)."""
+MAX_ABS_COORDINATE_M = 1.0e6
 
 
 def box3d(box: Box) -> Box3D:
@@ -69,6 +72,13 @@ def draw_cluster(
     Conflict when ``labels_version`` (the run's labels version the user saw) is given and stale.
     """
     require_editor(actor_role, "drawing clusters")
+    if max(box.dx, box.dy, box.dz) > MAX_DRAWN_BOX_SIDE_M:
+        raise InvalidInput(
+            f"a drawn box may be at most {MAX_DRAWN_BOX_SIDE_M:g} m on a side, "
+            f"got {max(box.dx, box.dy, box.dz):.3g} m"
+        )
+    if max(abs(box.x), abs(box.y), abs(box.z)) > MAX_ABS_COORDINATE_M:
+        raise InvalidInput(f"a drawn box must lie within {MAX_ABS_COORDINATE_M:g} m of the origin")
     arrays = _load_at(session, data_dir, cluster_set_id, labels_version)
     inside = box.contains(arrays.points)
     return _draw(session, arrays, inside, box=box, actor_id=actor_id, how="inside the box")

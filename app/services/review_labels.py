@@ -85,12 +85,13 @@ class RunArrays:
         """The run's ground under (M, 2) positions, rebuilt from what the run stored.
 
         RANSAC runs: the total-least-squares plane of the run's ground points (the plane the
-        clustering refitted to its slab). Terrain runs: the terrain model of the map points within
+        clustering refitted to its slab). Terrain runs (also RANSAC runs whose plane failed its
+        check, ``ground_used`` "terrain"): the terrain model of the map points within
         :data:`GROUND_MARGIN_M` of ``near`` (the cluster's points), with the run's parameters.
         None when there is no ground to go by (the base is then the cluster's lowest point).
         """
         params = self.run.params
-        if params.get("ground") == "terrain":
+        if params.get("ground_used", params.get("ground")) == "terrain":
             lo = near[:, :2].min(axis=0) - GROUND_MARGIN_M
             hi = near[:, :2].max(axis=0) + GROUND_MARGIN_M
             local = self.points[np.all((self.points[:, :2] >= lo) & (self.points[:, :2] <= hi), 1)]

@@ -8,9 +8,9 @@ from pathlib import Path
 from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session, col, select
 
-from app.models import Frame, Sequence, SequenceCreate, SequenceUpdate, utcnow
+from app.models import Frame, Job, JobStatus, Sequence, SequenceCreate, SequenceUpdate, utcnow
 from app.services import audit
-from app.services.errors import Conflict, NotFound
+from app.services.errors import Conflict, InvalidInput, NotFound
 
 
 def storage_path(data_dir: Path, sequence: Sequence) -> Path:
@@ -27,6 +27,8 @@ def create_sequence(
     source_format: str = "",
 ) -> Sequence:
     """Register a sequence (no frames yet) and create its storage directory. Commits."""
+    if data.name.startswith("."):
+        raise InvalidInput("invalid sequence: name: must not start with '.'")
     if session.exec(select(Sequence).where(Sequence.name == data.name)).first() is not None:
         raise Conflict(f"a sequence named {data.name!r} already exists")
     sequence = Sequence.model_validate(
@@ -71,6 +73,9 @@ def update_sequence(
     sequence = get_sequence(session, sequence_id=sequence_id)
     before = {"description": sequence.description}
     changes = data.model_dump(exclude_unset=True)
+    nulls = sorted(key for key, value in changes.items() if value is None)
+    if nulls:
+        raise InvalidInput(f"{', '.join(nulls)}: may not be null (send a string)")
     for key, value in changes.items():
         setattr(sequence, key, value)
     sequence.updated_at = utcnow()
@@ -92,8 +97,21 @@ def update_sequence(
 def delete_sequence(
     session: Session, *, sequence_id: int, data_dir: Path, actor_id: int | None
 ) -> None:
-    """Delete a sequence, its frames, clusters and stored arrays. Commits, then removes files."""
+    """Delete a sequence, its frames, clusters and stored arrays. Commits, then removes files.
+
+    Raises
+    ------
+    Conflict
+        A queued or running job uses the sequence (cancel it, or wait for it, first).
+    """
     sequence = get_sequence(session, sequence_id=sequence_id)
+    users = active_jobs_using(session, sequence=sequence)
+    if users:
+        ids = ", ".join(str(job.id) for job in users)
+        raise Conflict(
+            f"sequence {sequence.name!r} is used by queued or running job(s) {ids}; "
+            "cancel them or wait for them to finish"
+        )
     directory = storage_path(data_dir, sequence) if sequence.storage_dir else None
     audit.record(
         session,
@@ -128,3 +146,25 @@ def get_sequence_by_name(session: Session, *, name: str) -> Sequence:
     if sequence is None:
         raise NotFound(f"no sequence named {name!r}")
     return sequence
+
+
+def active_jobs_using(session: Session, *, sequence: Sequence) -> list[Job]:
+    """Queued and running jobs that name ``sequence`` (by id, or by name as exports do)."""
+    active = session.exec(
+        select(Job).where(col(Job.status).in_([JobStatus.queued, JobStatus.running]))
+    ).all()
+    return [job for job in active if _uses(job, sequence)]
+
+
+def _uses(job: Job, sequence: Sequence) -> bool:
+    if job.sequence_id is not None and job.sequence_id == sequence.id:
+        return True
+    params = job.params if isinstance(job.params, dict) else {}
+    if params.get("sequence_id") == sequence.id:
+        return True
+    names: list[object] = []
+    for key in ("sequences", "val_sequences"):
+        value = params.get(key)
+        if isinstance(value, list):
+            names.extend(value)
+    return sequence.name in names

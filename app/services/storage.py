@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
+import shutil
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -12,6 +17,8 @@ from pipeline.io.arraystore import ArrayIntegrityError, ArrayNotFoundError, Arra
 from pipeline.io.layout import clusterset_labels_key
 
 ProgressCallback = Callable[[int, int], None]
+
+log = logging.getLogger(__name__)
 
 
 def sequence_store(data_dir: Path, sequence: Sequence) -> ArrayStore:
@@ -59,3 +66,61 @@ def storage_errors() -> Iterator[None]:
         raise StorageCorrupt(str(exc)) from exc
     except ArrayNotFoundError as exc:
         raise StorageCorrupt(f"missing stored array: {exc}") from exc
+
+
+STAGING_PATTERNS: tuple[tuple[str, str], ...] = (
+    ("sequences", ".incoming-*"),
+    ("sequences", ".orphan-*"),
+    ("exports", ".*.tmp-*"),
+)
+"""Folders that only an interrupted ingest or export leaves behind: (where, glob pattern)."""
+
+
+def _newest_mtime(path: Path) -> float:
+    """Latest modification time of ``path`` and everything below it (links not followed)."""
+    newest = path.lstat().st_mtime
+    if path.is_dir() and not path.is_symlink():
+        for folder, dirs, files in os.walk(path, followlinks=False):
+            for name in (*dirs, *files):
+                with contextlib.suppress(FileNotFoundError):
+                    newest = max(newest, (Path(folder) / name).lstat().st_mtime)
+    return newest
+
+
+def sweep_orphans(
+    *,
+    sequences_dir: Path,
+    export_roots: list[Path],
+    older_than_s: float,
+    now: float | None = None,
+) -> list[Path]:
+    """Remove staging folders of interrupted ingests and exports; returns what was removed.
+
+    A staging folder (``sequences/.incoming-*``, ``sequences/.orphan-*``, ``<export root>/.*.tmp-*``)
+    goes when nothing inside it changed for ``older_than_s`` seconds, so that one still being
+    written by a running ingest or export (in this or another process) is left alone. Called at
+    server start-up and by ``arborist storage gc``.
+    """
+    if older_than_s < 0:
+        raise ValueError(f"older_than_s must be >= 0, got {older_than_s}")
+    cutoff = (time.time() if now is None else now) - older_than_s
+    places = {"sequences": [sequences_dir], "exports": list(export_roots)}
+    removed: list[Path] = []
+    for where, pattern in STAGING_PATTERNS:
+        for base in places[where]:
+            if not base.is_dir():
+                continue
+            for path in sorted(base.glob(pattern)):
+                try:
+                    if _newest_mtime(path) > cutoff:
+                        continue
+                    if path.is_dir() and not path.is_symlink():
+                        shutil.rmtree(path)
+                    else:
+                        path.unlink()
+                except FileNotFoundError:
+                    continue  # removed meanwhile by its owner
+                removed.append(path)
+    if removed:
+        log.info("removed %d orphaned staging folder(s): %s", len(removed), removed)
+    return removed

@@ -6,6 +6,7 @@ from sqlmodel import Session, col, select
 
 from app.models import Role, User, UserCreate, UserUpdate
 from app.services import audit
+from app.services import auth as auth_service
 from app.services.errors import Conflict, InvalidInput, NotFound
 from app.services.passwords import MIN_PASSWORD_LENGTH, hash_password
 
@@ -58,9 +59,18 @@ def list_users(session: Session) -> list[User]:
 
 
 def update_user(
-    session: Session, *, user_id: int, data: UserUpdate, actor_id: int | None = None
+    session: Session,
+    *,
+    user_id: int,
+    data: UserUpdate,
+    actor_id: int | None = None,
+    keep_token_hash: str | None = None,
 ) -> User:
-    """Change role, active flag or password. The last active admin cannot be demoted. Commits."""
+    """Change role, active flag or password. The last active admin cannot be demoted. Commits.
+
+    A password change (and a deactivation) revokes the user's open sessions, all but the one whose
+    token hash is ``keep_token_hash`` (the session making the change, when it is the user's own).
+    """
     user = get_user(session, user_id=user_id)
     before = _public(user)
     losing_admin = user.role == Role.admin and (
@@ -74,10 +84,17 @@ def update_user(
         user.is_active = data.is_active
     if data.password is not None:
         user.password_hash = hash_password(data.password)
+    revoked = 0
+    if data.password is not None or data.is_active is False:
+        revoked = auth_service.revoke_sessions(
+            session, user_id=user_id, except_token_hash=keep_token_hash
+        )
     session.add(user)
     after = _public(user)
     if data.password is not None:
         after["password"] = "changed"
+    if revoked:
+        after["sessions_revoked"] = revoked
     audit.record(
         session,
         user_id=actor_id,

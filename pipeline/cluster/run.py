@@ -23,6 +23,13 @@ ground up over 1.5 m). This is where the paper's annotator removed its 5 false c
   blob -- becomes a *candidate* with all its points, for the reviewer.
 
 ``trunks=False`` is the paper's rule: every cluster of ``min_cluster_points`` is proposed as is.
+
+Ground that can't be fooled: with ``ground="ransac"`` the plane is checked
+(:func:`pipeline.ground.check.check_plane`: most points above it, near the lowest points); a
+plane that fails (a plot cleaned of its ground, whose densest layer is the canopy; a steep slope)
+is replaced by the terrain model, and the result says so (:attr:`ClusteringResult.ground_used`,
+:attr:`ClusteringResult.notes`). :meth:`ClusteringResult.summary` is the run's one-line summary,
+which also says why a run proposes nothing.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ import numpy.typing as npt
 from pipeline.cluster.dbscan import dbscan
 from pipeline.cluster.geometry import TreeGeometry, measure_cluster
 from pipeline.cluster.trunk import TrunkConfig, TrunkModel, fit_trunk, trunk_mask
+from pipeline.ground.check import PlaneCheckConfig, check_plane
 from pipeline.ground.ransac import GroundPlane, RansacConfig, ransac_ground
 from pipeline.ground.terrain import TerrainConfig, terrain_ground
 
@@ -77,6 +85,9 @@ class ClusterConfig:
         Clusters without a trunk whose x-y footprints, grown by this, overlap are searched
         together once more (a trunk cut in two by foliage in front of it), when together they
         hold ``min_cluster_points`` and one of them does on its own.
+    plane_check : PlaneCheckConfig or None
+        Tests of the RANSAC plane (module docstring); a plane that fails them gives way to the
+        terrain model. None trusts the plane (the paper).
     """
 
     ground: GroundMethod = "ransac"
@@ -92,6 +103,7 @@ class ClusterConfig:
     max_trunks_per_cluster: int = 3
     trunk_clearance_m: float = 0.15
     stack_margin_m: float = 0.1
+    plane_check: PlaneCheckConfig | None = field(default_factory=PlaneCheckConfig)
 
     def __post_init__(self) -> None:
         if self.ground not in ("ransac", "terrain"):
@@ -129,10 +141,39 @@ class ClusteringResult:
     labels: npt.NDArray[np.int32]
     clusters: tuple[ClusterSummary, ...]
     ground_height: HeightFn
+    ground_used: GroundMethod = "ransac"
+    notes: tuple[str, ...] = ()
+    dbscan_clusters: int = 0  # DBSCAN clusters of any size
 
     @property
     def proposed(self) -> tuple[ClusterSummary, ...]:
         return tuple(c for c in self.clusters if not c.is_candidate)
+
+    def summary(self, config: ClusterConfig | None = None) -> str:
+        """One line: what was found, on which ground, and why nothing was when nothing was."""
+        cfg = config or ClusterConfig()
+        n_points, n_ground = len(self.ground), int(np.count_nonzero(self.ground))
+        above = n_points - n_ground
+        n_prop = len(self.proposed)
+        n_cand = len(self.clusters) - n_prop
+        notes = "".join(f"; {n}" for n in self.notes)
+        ground = f"ground: {self.ground_used}{notes}"
+        if n_prop:
+            return f"{n_prop} proposed, {n_cand} candidates ({ground})"
+        if above == 0:
+            why = f"every one of the map's {n_points:,} points is ground; check the ground settings"
+        elif not self.clusters:
+            why = (
+                f"the map has {above:,} non-ground points and DBSCAN (eps {cfg.eps_m:g} m, "
+                f"{cfg.min_samples} samples) found {self.dbscan_clusters} clusters, none of "
+                f"{cfg.min_candidate_points} points or more; check the fusion range"
+            )
+        else:
+            why = (
+                f"{n_cand} candidates, none with a trunk of {cfg.min_cluster_points} points or "
+                f"more, among the map's {above:,} non-ground points; review the candidates"
+            )
+        return f"0 clusters found: {why} ({ground})"
 
 
 def plane_height(plane: GroundPlane) -> HeightFn:
@@ -146,14 +187,34 @@ def plane_height(plane: GroundPlane) -> HeightFn:
     return height
 
 
-def remove_ground(
-    points: npt.NDArray[np.float64], config: ClusterConfig
-) -> tuple[npt.NDArray[np.bool_], HeightFn]:
+@dataclass(frozen=True, eq=False)
+class Ground:
+    """The ground :func:`remove_ground` used: mask, height function, method and notes."""
+
+    mask: npt.NDArray[np.bool_]
+    height: HeightFn
+    method: GroundMethod
+    notes: tuple[str, ...] = ()
+
+
+def remove_ground(points: npt.NDArray[np.float64], config: ClusterConfig) -> Ground:
+    """The configured ground; a RANSAC plane that fails its check gives way to the terrain."""
     if config.ground == "terrain":
         model = terrain_ground(points, config.terrain)
-        return model.ground, model.height_at
-    plane = ransac_ground(points, config.ransac)
-    return plane.ground, plane_height(plane)
+        return Ground(model.ground, model.height_at, "terrain")
+    try:
+        plane = ransac_ground(points, config.ransac)
+    except ValueError as exc:  # no plane within the tilt limit, too few points in the slab
+        reason = f"no RANSAC plane ({exc})"
+    else:
+        if config.plane_check is None:
+            return Ground(plane.ground, plane_height(plane), "ransac")
+        check = check_plane(points, plane, config.ransac.distance_m, config.plane_check)
+        if check.ok:
+            return Ground(plane.ground, plane_height(plane), "ransac")
+        reason = str(check.reason)
+    model = terrain_ground(points, config.terrain)
+    return Ground(model.ground, model.height_at, "terrain", (f"terrain model used: {reason}",))
 
 
 def _overlap(a: TrunkModel, b: TrunkModel, cfg: ClusterConfig) -> bool:
@@ -252,11 +313,12 @@ def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> C
         raise ValueError(f"points must have shape (N, 3) with N >= 3, got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ValueError("map points must be finite")
-    ground, height = remove_ground(pts, cfg)
+    found_ground = remove_ground(pts, cfg)
+    ground, height = found_ground.mask, found_ground.height
     above = np.flatnonzero(~ground)
     labels = np.full(len(pts), -1, dtype=np.int32)
     if above.size == 0:
-        return ClusteringResult(ground, labels, (), height)
+        return ClusteringResult(ground, labels, (), height, found_ground.method, found_ground.notes)
     raw = dbscan(pts[above], eps_m=cfg.eps_m, min_samples=cfg.min_samples).labels
     order = np.argsort(raw, kind="stable")
     ids, starts, counts = np.unique(raw[order], return_index=True, return_counts=True)
@@ -303,4 +365,7 @@ def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> C
         )
         candidate = len(members) < cfg.min_cluster_points or cfg.trunks
         clusters.append(ClusterSummary(label, len(members), candidate, geometry))
-    return ClusteringResult(ground, labels, tuple(clusters), height)
+    n_dbscan = int(np.count_nonzero(ids >= 0))
+    return ClusteringResult(
+        ground, labels, tuple(clusters), height, found_ground.method, found_ground.notes, n_dbscan
+    )

@@ -142,6 +142,7 @@ class QualityReport:
     bottom_p95_m: float
     bottom_max_m: float
     bottom_pairs: int
+    ground_used: str
     missed_tree_ids: list[int]
     false_cluster_xy: list[list[float]]
     bins: list[dict[str, Any]]
@@ -221,6 +222,7 @@ def evaluate_run(
         bottom_p95_m=float(np.percentile(np.abs(bottom), 95)) if len(bottom) else float("nan"),
         bottom_max_m=float(np.abs(bottom).max()) if len(bottom) else float("nan"),
         bottom_pairs=len(bottom),
+        ground_used=run.clustering.ground_used,
         missed_tree_ids=[int(i) for i in matching.misses if observable[i]],
         false_cluster_xy=[
             [round(float(v), 2) for v in clusters_xy[i]] for i in matching.false_positives

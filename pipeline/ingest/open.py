@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.ingest.limits import IngestLimits, check_frame_headers
 from pipeline.ingest.source import Calibration, Frame, SequenceSource
 from pipeline.io.sequence_files import check_frame_file
 from pipeline.io.sequence_folder import (
@@ -29,6 +30,7 @@ class FolderSource:
 
     folder: SequenceFolder
     format: str = "folder"
+    limits: IngestLimits = field(default_factory=IngestLimits)
 
     @property
     def root(self) -> Path:
@@ -51,10 +53,23 @@ class FolderSource:
 
     def preflight(self) -> None:
         """Check every frame file's headers (cheap); ``ValueError`` naming the first bad one."""
+        self.check_limits()
         hw = (self.folder.calibration.image_height_px, self.folder.calibration.image_width_px)
         for index, path in enumerate(self.folder.frame_paths):
             self._check_inside(index)
             check_frame_file(path, image_hw=hw)
+
+    def check_limits(self, limits: IngestLimits | None = None) -> None:
+        """Points per frame and bytes of the recording, from the frame headers (no data read).
+
+        ``limits`` defaults to the source's own.
+        """
+        bounds = limits or self.limits
+        total = 0
+        for index, path in enumerate(self.folder.frame_paths):
+            self._check_inside(index)
+            total += check_frame_headers(path, bounds)
+            bounds.check_recording_bytes(self.folder.root, total)
 
     def _check_inside(self, index: int) -> None:
         path = self.folder.frame_paths[index]
@@ -64,6 +79,7 @@ class FolderSource:
 
     def load_frame(self, index: int) -> Frame:
         self._check_inside(index)
+        check_frame_headers(self.folder.frame_paths[index], self.limits)
         return self.folder.load_frame(index)
 
 
@@ -100,11 +116,11 @@ def detect_format(path: Path) -> str:
     )
 
 
-def _open_folder(p: Path, **options: Any) -> SequenceSource:
-    return FolderSource(read_sequence_folder(p))
+def _open_folder(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
+    return FolderSource(read_sequence_folder(p), limits=limits)
 
 
-def _open_stereo(p: Path, **options: Any) -> SequenceSource:
+def _open_stereo(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
     from pipeline.io.stereo import StereoParams, open_stereo_folder
 
     sgbm = options.pop("sgbm", None)
@@ -112,20 +128,20 @@ def _open_stereo(p: Path, **options: Any) -> SequenceSource:
     return open_stereo_folder(p, params=params, **options)
 
 
-def _open_depth(p: Path, **options: Any) -> SequenceSource:
+def _open_depth(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
     from pipeline.io.depth import open_depth_folder
 
     return open_depth_folder(p, **options)
 
 
-def _open_pointfiles(p: Path, **options: Any) -> SequenceSource:
+def _open_pointfiles(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
     from pipeline.io.pointfiles import PointFileFolderSource
 
     poses = options.pop("poses_path", None)
     return PointFileFolderSource(p, poses_path=Path(poses) if poses else None)
 
 
-def _open_rosbag(p: Path, **options: Any) -> SequenceSource:
+def _open_rosbag(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
     from pipeline.io.rosbag import RosbagSource
 
     return RosbagSource(p, **options)
@@ -149,7 +165,11 @@ _OPENERS: dict[str, Callable[..., SequenceSource]] = {
 
 
 def open_source(
-    path: Path, fmt: str = "auto", options: Mapping[str, Any] | None = None
+    path: Path,
+    fmt: str = "auto",
+    options: Mapping[str, Any] | None = None,
+    *,
+    limits: IngestLimits | None = None,
 ) -> SequenceSource:
     """Open ``path`` in format ``fmt`` (``"auto"`` detects it).
 
@@ -165,6 +185,8 @@ def open_source(
         ``max_depth_m``, ``poses_file``, ``pose_convention``, ``rate_hz``; ``pointfiles``:
         ``poses_path``; ``rosbag``: ``cloud_topic``, ``pose_topic``, ``frame_id``,
         ``max_time_gap_s``.
+    limits : IngestLimits, optional
+        Size limits; the folder format checks them from its frame headers before reading.
 
     Raises
     ------
@@ -182,4 +204,4 @@ def open_source(
         raise ValueError(
             f"unknown option(s) {', '.join(unknown)} for format {chosen!r} (allowed: {allowed})"
         )
-    return _OPENERS[chosen](p, **given)
+    return _OPENERS[chosen](p, limits or IngestLimits(), **given)

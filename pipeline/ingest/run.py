@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.executor import Executor, SerialExecutor
+from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.source import SequenceSource
 from pipeline.io.arraystore import ArrayStore
 from pipeline.io.layout import MAX_FRAME_INDEX, POSES_KEY, TIMESTAMPS_KEY
@@ -53,8 +54,9 @@ class IngestSummary:
         return len(self.frames)
 
 
-def check_source(source: SequenceSource) -> None:
+def check_source(source: SequenceSource, limits: IngestLimits | None = None) -> None:
     """Validate what a source knows before any frame is read (``ValueError`` naming the source)."""
+    bounds = limits or IngestLimits()
     n = len(source)
     if n == 0:
         raise ValueError(f"{source.root}: the sequence has no frames")
@@ -68,14 +70,27 @@ def check_source(source: SequenceSource) -> None:
         raise ValueError(f"{source.root}: poses have shape {poses.shape}, expected ({n}, 4, 4)")
     if not np.all(np.isfinite(times)) or not np.all(np.isfinite(poses)):
         raise ValueError(f"{source.root}: timestamps or poses contain NaN or inf")
+    far = float(np.max(np.abs(poses[:, :3, 3])))
+    if far > bounds.max_abs_coordinate_m:
+        raise ValueError(
+            f"{source.root}: a camera position is {far:.3g} m from the origin; at most "
+            f"{bounds.max_abs_coordinate_m:.3g} m is accepted"
+        )
     if n > 1 and np.any(np.diff(times) <= 0):
         bad = int(np.argmax(np.diff(times) <= 0)) + 1
         raise ValueError(f"{source.root}: timestamps not strictly increasing at frame {bad}")
 
 
-def _store_frame(source: SequenceSource, store_root: str, index: int) -> FrameStats:
+def _store_frame(
+    source: SequenceSource, store_root: str, limits: IngestLimits, index: int
+) -> FrameStats:
     """Load frame ``index`` of ``source`` and write it; module level so that it pickles."""
     frame = source.load_frame(index)
+    where = f"{source.root}, frame {index}"
+    limits.check_point_count(where, int(np.prod(frame.points.shape[:-1])))
+    limits.check_coordinates(where, frame.points)
+    if not Path(store_root).is_dir():  # the ingest was abandoned: never recreate its folder
+        raise ValueError(f"{store_root}: ingest target vanished")
     store = ArrayStore(store_root)
     store.write_frame(index, frame.points, frame.colors)
     finite = int(np.count_nonzero(np.all(np.isfinite(frame.points), axis=-1)))
@@ -88,6 +103,7 @@ def ingest_source(
     *,
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
+    limits: IngestLimits | None = None,
 ) -> IngestSummary:
     """Write every frame of ``source``, its poses and timestamps into a new store at ``store_root``.
 
@@ -102,6 +118,10 @@ def ingest_source(
         in-flight limit.
     on_progress : callable (done, total), optional
         Called after each frame; raising from it stops the ingest.
+    limits : IngestLimits, default=IngestLimits()
+        Points per frame, bytes per recording and coordinate bounds. Sources that can (the
+        sequence folder) check them from file headers before any frame is read; every frame is
+        checked again once loaded, before it is written.
 
     Raises
     ------
@@ -109,7 +129,11 @@ def ingest_source(
         For a malformed source or frame, naming the file. ``store_root`` may then hold a partial
         store that the caller removes.
     """
-    check_source(source)
+    bounds = limits or IngestLimits()
+    check_source(source, bounds)
+    check_limits = getattr(source, "check_limits", None)
+    if callable(check_limits):
+        check_limits(bounds)
     root = Path(store_root)
     if root.exists():
         raise ValueError(f"{root}: ingest target already exists")
@@ -119,8 +143,14 @@ def ingest_source(
     store.write(TIMESTAMPS_KEY, np.ascontiguousarray(source.timestamps_s, dtype=np.float64))
     run = executor or SerialExecutor()
     stats = run.map(
-        partial(_store_frame, source, str(root)), list(range(len(source))), on_progress=on_progress
+        partial(_store_frame, source, str(root), bounds),
+        list(range(len(source))),
+        on_progress=on_progress,
     )
+    stored_bytes = sum(
+        int(np.prod(s.shape)) * (4 + (1 if s.has_colors else 0)) for s in stats
+    )  # float32 points, uint8 colours
+    bounds.check_recording_bytes(source.root, stored_bytes)
     copied = []
     for rel in GROUND_TRUTH_FILES:
         src = Path(source.root) / rel

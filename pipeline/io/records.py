@@ -28,6 +28,10 @@ class ArrayIntegrityError(ValueError):
         super().__init__(f"{path}: {problem}")
         self.key, self.path, self.problem = key, path, problem
 
+    def __reduce__(self) -> tuple[type[ArrayIntegrityError], tuple[str, Path, str]]:
+        # Rebuilt from the constructor's arguments, so that it crosses a process pool intact.
+        return (type(self), (self.key, self.path, self.problem))
+
 
 class ArrayNotFoundError(FileNotFoundError):
     """Neither the array nor its sidecar exists. Subclass of :class:`FileNotFoundError`."""
@@ -35,6 +39,10 @@ class ArrayNotFoundError(FileNotFoundError):
     def __init__(self, key: str, path: Path) -> None:
         super().__init__(errno.ENOENT, f"array {key!r} not found", str(path))
         self.key = key
+
+    def __reduce__(self) -> tuple[type[ArrayNotFoundError], tuple[str, Path]]:
+        # OSError pickles its (errno, strerror, filename) args, which this __init__ does not take.
+        return (type(self), (self.key, Path(self.filename)))
 
 
 @dataclass(frozen=True)

@@ -236,14 +236,41 @@ class Integrator:
             if not shifted.any():  # Open3D aborts on an image that touches no block
                 continue
             image = o3d.t.geometry.Image(o3c.Tensor(shifted))
-            coords = self.grid.compute_unique_block_coordinates(
-                image, k, extrinsic, 1.0, depth_max + trunc, half_m / self.settings.voxel_m
-            )
+            mult = half_m / self.settings.voxel_m
+            try:
+                coords = self.grid.compute_unique_block_coordinates(
+                    image, k, extrinsic, 1.0, depth_max + trunc, mult
+                )
+            except RuntimeError as exc:
+                # Open3D samples the image with a stride: a few scattered pixels (a small or
+                # sparse frame) can touch no block there. Their back-projected points do.
+                if "No block is touched" not in str(exc):
+                    raise
+                coords = self._blocks_of_pixels(shifted, k, extrinsic, depth_max + trunc, mult)
+                if coords is None:
+                    continue
             parts.append(coords.numpy())
         if not parts:
             return o3c.Tensor(np.zeros((0, 3), dtype=np.int32))
         unique = np.unique(np.concatenate(parts).reshape(-1, 3), axis=0)
         return o3c.Tensor(np.ascontiguousarray(unique, dtype=np.int32))
+
+    def _blocks_of_pixels(
+        self, depth: npt.NDArray[np.float32], k: Any, extrinsic: Any, depth_max: float, mult: float
+    ) -> Any:
+        """Blocks of every pixel with depth in ``(0, depth_max]``, back-projected; None if none."""
+        o3d, o3c = self._o3d, self._o3c
+        v, u = np.nonzero((depth > 0) & (depth <= depth_max))
+        if u.size == 0:
+            return None
+        z = depth[v, u].astype(np.float64)
+        kk = k.numpy()
+        optical = np.stack(
+            [(u - kk[0, 2]) * z / kk[0, 0], (v - kk[1, 2]) * z / kk[1, 1], z, np.ones_like(z)]
+        )
+        world = (np.linalg.inv(extrinsic.numpy()) @ optical)[:3].T.astype(np.float32)
+        cloud = o3d.t.geometry.PointCloud(o3c.Tensor(np.ascontiguousarray(world)))
+        return self.grid.compute_unique_block_coordinates(cloud, mult)
 
     def voxels(
         self, min_weight: float

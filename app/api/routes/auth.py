@@ -8,6 +8,7 @@ from pydantic import BaseModel, Field
 from app.api.deps import SESSION_COOKIE, CurrentUser, RuntimeDep, SessionDep, request_token
 from app.models import UserPublic
 from app.services import auth as auth_service
+from app.services.errors import AuthenticationRequired
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
@@ -25,15 +26,28 @@ class LoginResponse(BaseModel):
 
 @router.post("/login")
 def login(
-    body: LoginRequest, response: Response, session: SessionDep, runtime: RuntimeDep
+    body: LoginRequest,
+    request: Request,
+    response: Response,
+    session: SessionDep,
+    runtime: RuntimeDep,
 ) -> LoginResponse:
-    token, user = auth_service.login(
-        session,
-        username=body.username,
-        password=body.password,
-        secret_key=runtime.secret_key,
-        ttl_h=runtime.settings.session_ttl_h,
-    )
+    """Open a session. Repeated failures for one name or from one address answer 429."""
+    throttle: auth_service.LoginThrottle = request.app.state.login_throttle
+    address = request.client.host if request.client else "unknown"
+    throttle.check(username=body.username, address=address)
+    try:
+        token, user = auth_service.login(
+            session,
+            username=body.username,
+            password=body.password,
+            secret_key=runtime.secret_key,
+            ttl_h=runtime.settings.session_ttl_h,
+        )
+    except AuthenticationRequired:
+        throttle.failed(username=body.username, address=address)
+        raise
+    throttle.succeeded(username=body.username)
     response.set_cookie(
         SESSION_COOKIE,
         token,

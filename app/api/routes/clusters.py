@@ -7,6 +7,7 @@ from pydantic import BaseModel
 
 from app.api.deps import AnnotatorUser, SessionDep, ViewerUser
 from app.api.listing import Page
+from app.api.params import BodyVersion, IdPath, IdQuery
 from app.models import ClusterPublic, ClusterSetPublic, Role
 from app.services import clustering as clustering_service
 from app.services import review as review_service
@@ -19,12 +20,12 @@ router = APIRouter(prefix="/api", tags=["clusters"])
 
 class ActionRequest(BaseModel):
     action: ReviewAction
-    version: int
+    version: BodyVersion
 
 
 @router.get("/sequences/{sequence_id}/cluster-sets")
 def list_cluster_sets(
-    sequence_id: int, _user: ViewerUser, session: SessionDep
+    sequence_id: IdPath, _user: ViewerUser, session: SessionDep
 ) -> Page[ClusterSetPublic]:
     sequence_service.get_sequence(session, sequence_id=sequence_id)
     rows = clustering_service.list_cluster_sets(session, sequence_id=sequence_id)
@@ -34,10 +35,10 @@ def list_cluster_sets(
 
 @router.get("/sequences/{sequence_id}/clusters")
 def list_clusters(
-    sequence_id: int,
+    sequence_id: IdPath,
     _user: ViewerUser,
     session: SessionDep,
-    cluster_set_id: int | None = None,
+    cluster_set_id: IdQuery = None,
 ) -> Page[ClusterPublic]:
     """Clusters of the sequence's latest run (or of ``cluster_set_id``)."""
     sequence_service.get_sequence(session, sequence_id=sequence_id)
@@ -56,13 +57,13 @@ def list_clusters(
 
 
 @router.get("/clusters/{cluster_id}")
-def get_cluster(cluster_id: int, _user: ViewerUser, session: SessionDep) -> ClusterPublic:
+def get_cluster(cluster_id: IdPath, _user: ViewerUser, session: SessionDep) -> ClusterPublic:
     return review_service.public(review_service.get_cluster(session, cluster_id=cluster_id))
 
 
 @router.post("/clusters/{cluster_id}/actions")
 def cluster_action(
-    cluster_id: int, body: ActionRequest, user: AnnotatorUser, session: SessionDep
+    cluster_id: IdPath, body: ActionRequest, user: AnnotatorUser, session: SessionDep
 ) -> ClusterPublic:
     """Accept, delete, restore or promote; 409 with the current cluster when ``version`` is stale."""
     cluster = review_service.apply_action(

@@ -7,6 +7,7 @@ from fastapi.responses import StreamingResponse
 
 from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
+from app.api.params import IdPath
 from app.models import DatasetPublic
 from app.services import dataset_archive
 from app.services import exports as export_service
@@ -21,7 +22,7 @@ def list_datasets(_user: ViewerUser, session: SessionDep) -> Page[DatasetPublic]
 
 
 @router.get("/{dataset_id}")
-def get_dataset(dataset_id: int, _user: ViewerUser, session: SessionDep) -> DatasetPublic:
+def get_dataset(dataset_id: IdPath, _user: ViewerUser, session: SessionDep) -> DatasetPublic:
     return DatasetPublic.model_validate(export_service.get_dataset(session, dataset_id=dataset_id))
 
 
@@ -31,7 +32,7 @@ def get_dataset(dataset_id: int, _user: ViewerUser, session: SessionDep) -> Data
     responses={200: {"content": {dataset_archive.MEDIA_TYPE: {}}}},
 )
 def download_dataset(
-    dataset_id: int, _lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+    dataset_id: IdPath, _lead: LeadUser, session: SessionDep, runtime: RuntimeDep
 ) -> StreamingResponse:
     """The export folder as ``<name>.tar`` (uncompressed POSIX tar), streamed in chunks.
 
@@ -42,7 +43,7 @@ def download_dataset(
     archive = dataset_archive.plan_archive(
         dataset,
         data_dir=runtime.settings.data_dir,
-        export_roots=[runtime.settings.exports_dir],
+        export_roots=runtime.settings.allowed_export_roots,
     )
     return StreamingResponse(
         archive.chunks(),

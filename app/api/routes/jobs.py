@@ -5,13 +5,16 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from app.api.deps import LeadUser, SessionDep, ViewerUser
+from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
+from app.api.params import BodyId, IdPath, IdQuery, OffsetQuery, check_json_integers
 from app.jobs.registry import all_kinds
 from app.models import JobPublic, JobStatus, Role
+from app.services import exports as export_service
 from app.services import jobs as job_service
+from app.settings import Settings
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 
@@ -19,7 +22,12 @@ router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 class JobLaunch(BaseModel):
     kind: str = Field(min_length=1, max_length=64)
     params: dict[str, Any] = Field(default_factory=dict)
-    sequence_id: int | None = None
+    sequence_id: BodyId | None = None
+
+    @field_validator("params")
+    @classmethod
+    def _integers_fit(cls, value: dict[str, Any]) -> dict[str, Any]:
+        return check_json_integers(value)
 
 
 class JobKindPublic(BaseModel):
@@ -34,9 +42,9 @@ def list_jobs(
     _user: ViewerUser,
     session: SessionDep,
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
-    sequence_id: int | None = None,
+    sequence_id: IdQuery = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: OffsetQuery = 0,
 ) -> Page[JobPublic]:
     rows = job_service.list_jobs(
         session, status=status_, sequence_id=sequence_id, limit=limit, offset=offset
@@ -60,7 +68,11 @@ def list_kinds(_user: ViewerUser) -> Page[JobKindPublic]:
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
-def launch_job(body: JobLaunch, user: ViewerUser, session: SessionDep) -> JobPublic:
+def launch_job(
+    body: JobLaunch, user: ViewerUser, session: SessionDep, runtime: RuntimeDep
+) -> JobPublic:
+    if Role(user.role).at_least(Role.lead):  # below: enqueue answers 403 first
+        _precheck(body, runtime.settings)
     job = job_service.enqueue(
         session,
         kind=body.kind,
@@ -73,12 +85,24 @@ def launch_job(body: JobLaunch, user: ViewerUser, session: SessionDep) -> JobPub
 
 
 @router.get("/{job_id}")
-def get_job(job_id: int, _user: ViewerUser, session: SessionDep) -> JobPublic:
+def get_job(job_id: IdPath, _user: ViewerUser, session: SessionDep) -> JobPublic:
     return JobPublic.model_validate(job_service.get_job(session, job_id=job_id))
 
 
 @router.post("/{job_id}/cancel")
-def cancel_job(job_id: int, lead: LeadUser, session: SessionDep) -> JobPublic:
+def cancel_job(job_id: IdPath, lead: LeadUser, session: SessionDep) -> JobPublic:
     return JobPublic.model_validate(
         job_service.request_cancel(session, job_id=job_id, actor_id=lead.id)
     )
+
+
+def _precheck(body: JobLaunch, settings: Settings) -> None:
+    """Checks that need the settings, made before a job is queued (422 instead of a failed job)."""
+    if body.kind == "dataset.export":
+        try:
+            params = export_service.ExportParams.model_validate(body.params)
+        except ValidationError:
+            return  # enqueue reports invalid parameters
+        export_service.resolve_export_dir(
+            name=params.name, out_dir=params.out_dir, export_roots=settings.allowed_export_roots
+        )

@@ -11,6 +11,7 @@ from sqlmodel import Session
 
 from app.api.deps import AnnotatorUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
+from app.api.params import MAX_ID, BodyId, BodyVersion, IdPath
 from app.models import (
     AuditEventPublic,
     Box,
@@ -31,8 +32,10 @@ class DrawRequest(BaseModel):
     """Either a box (world frame, yaw allowed) or the map indices of a rectangle selection."""
 
     box: Box | None = None
-    point_indices: list[int] | None = Field(default=None, min_length=1, max_length=10_000_000)
-    labels_version: int | None = Field(
+    point_indices: list[Annotated[int, Field(ge=0, le=MAX_ID)]] | None = Field(
+        default=None, min_length=1, max_length=10_000_000
+    )
+    labels_version: BodyVersion | None = Field(
         default=None, description="The run's labels version you saw (409 when stale)."
     )
 
@@ -44,17 +47,17 @@ class DrawRequest(BaseModel):
 
 
 class VersionRequest(BaseModel):
-    version: int
+    version: BodyVersion
 
 
 class MergeRequest(BaseModel):
-    version: int
-    other_id: int
-    other_version: int
+    version: BodyVersion
+    other_id: BodyId
+    other_version: BodyVersion
 
 
 class SplitRequest(BaseModel):
-    version: int
+    version: BodyVersion
     parts: int = Field(default=2, ge=2, le=review_service.MAX_PARTS)
 
 
@@ -81,7 +84,7 @@ def _step(step: HistoryStep) -> HistoryStepPublic:
 
 @router.post("/cluster-sets/{cluster_set_id}/draw", status_code=status.HTTP_201_CREATED)
 def draw(
-    cluster_set_id: int,
+    cluster_set_id: IdPath,
     body: DrawRequest,
     user: AnnotatorUser,
     session: SessionDep,
@@ -106,7 +109,7 @@ def draw(
 
 @router.post("/clusters/{cluster_id}/fit-box")
 def fit_box(
-    cluster_id: int,
+    cluster_id: IdPath,
     body: VersionRequest,
     user: AnnotatorUser,
     session: SessionDep,
@@ -122,7 +125,7 @@ def fit_box(
 
 @router.post("/clusters/{cluster_id}/merge")
 def merge(
-    cluster_id: int,
+    cluster_id: IdPath,
     body: MergeRequest,
     user: AnnotatorUser,
     session: SessionDep,
@@ -139,7 +142,7 @@ def merge(
 
 @router.post("/clusters/{cluster_id}/split")
 def split(
-    cluster_id: int,
+    cluster_id: IdPath,
     body: SplitRequest,
     user: AnnotatorUser,
     session: SessionDep,
@@ -156,7 +159,7 @@ def split(
 
 @router.get("/clusters/{cluster_id}/history")
 def history(
-    cluster_id: int,
+    cluster_id: IdPath,
     _user: ViewerUser,
     session: SessionDep,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
@@ -169,7 +172,7 @@ def history(
 
 @router.post("/sequences/{sequence_id}/review/undo")
 def undo(
-    sequence_id: int, user: AnnotatorUser, session: SessionDep, runtime: RuntimeDep
+    sequence_id: IdPath, user: AnnotatorUser, session: SessionDep, runtime: RuntimeDep
 ) -> HistoryStepPublic:
     """Undo your latest review edit on the sequence (409 when someone else changed it since)."""
     return _history_step(review_service.undo, sequence_id, user, session, runtime)
@@ -177,7 +180,7 @@ def undo(
 
 @router.post("/sequences/{sequence_id}/review/redo")
 def redo(
-    sequence_id: int, user: AnnotatorUser, session: SessionDep, runtime: RuntimeDep
+    sequence_id: IdPath, user: AnnotatorUser, session: SessionDep, runtime: RuntimeDep
 ) -> HistoryStepPublic:
     """Redo the review edit you undid last on the sequence."""
     return _history_step(review_service.redo, sequence_id, user, session, runtime)
@@ -195,13 +198,13 @@ def _history_step(
 
 
 @router.get("/sequences/{sequence_id}/review/progress")
-def progress(sequence_id: int, _user: ViewerUser, session: SessionDep) -> ReviewProgress:
+def progress(sequence_id: IdPath, _user: ViewerUser, session: SessionDep) -> ReviewProgress:
     return review_service.review_progress(session, sequence_id=sequence_id)
 
 
 @router.post("/sequences/{sequence_id}/review/complete")
 def complete(
-    sequence_id: int, body: CompleteRequest, user: AnnotatorUser, session: SessionDep
+    sequence_id: IdPath, body: CompleteRequest, user: AnnotatorUser, session: SessionDep
 ) -> SequencePublic:
     """Mark the review complete (409 while proposed clusters remain, unless ``force``) or not."""
     sequence = review_service.set_review_complete(

@@ -31,6 +31,7 @@ from websockets.asyncio.client import ClientConnection
 from websockets.typing import Subprotocol
 
 from app.api.deps import OptionalUser, connection_user
+from app.api.params import IdPath
 from app.services.errors import Conflict, DomainError, NotFound, PermissionDenied
 from labeler.tickets import TICKET_HEADER  # the hub's ticket header: one definition, light
 
@@ -133,7 +134,7 @@ async def _fetch_upstream(port: int, path: str, query: str) -> httpx.Response:
 
 @router.get("/sequences/{sequence_id}/review", include_in_schema=False, response_model=None)
 async def review_page(
-    sequence_id: int, conn: HTTPConnection, user: OptionalUser, hub: ReviewHubDep
+    sequence_id: IdPath, conn: HTTPConnection, user: OptionalUser, hub: ReviewHubDep
 ) -> Response:
     """viser's page for the sequence; anonymous visitors go to the login page first."""
     if user is None:
@@ -152,7 +153,7 @@ async def review_page(
     "/sequences/{sequence_id}/review/{path:path}", include_in_schema=False, response_model=None
 )
 async def review_asset(
-    sequence_id: int, path: str, conn: HTTPConnection, user: OptionalUser, hub: ReviewHubDep
+    sequence_id: IdPath, path: str, conn: HTTPConnection, user: OptionalUser, hub: ReviewHubDep
 ) -> Response:
     """Any other file viser serves, under the review path (the page itself at ``.../review/``)."""
     if user is None:
@@ -193,7 +194,7 @@ async def _refuse(websocket: WebSocket, subprotocol: str | None, code: int, reas
 
 
 @router.websocket("/sequences/{sequence_id}/review")
-async def review_socket(websocket: WebSocket, sequence_id: int, hub: ReviewHubDep) -> None:
+async def review_socket(websocket: WebSocket, sequence_id: IdPath, hub: ReviewHubDep) -> None:
     """Relay the viser client's websocket to the sequence's viser server, for a signed-in user."""
     offered = websocket.scope.get("subprotocols") or []
     viser_protocols = [p for p in offered if p.startswith(SUBPROTOCOL_PREFIX)]

@@ -9,6 +9,7 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
+from app.api.params import IdPath, OffsetQuery
 from app.models import FramePublic, JobPublic, Role, SequenceCreate, SequencePublic, SequenceUpdate
 from app.services import ingest as ingest_service
 from app.services import sequences as sequence_service
@@ -16,7 +17,7 @@ from app.services import sequences as sequence_service
 router = APIRouter(prefix="/api/sequences", tags=["sequences"])
 
 Limit = Annotated[int, Query(ge=1, le=5000)]
-Offset = Annotated[int, Query(ge=0)]
+Offset = OffsetQuery
 
 
 @router.get("")
@@ -59,6 +60,7 @@ def ingest_sequence(
         options=body.options,
         description=body.description,
         allowed_roots=runtime.settings.allowed_import_roots,
+        limits=runtime.settings.ingest_limits,
         actor_id=lead.id,
         actor_role=Role(lead.role),
     )
@@ -66,7 +68,7 @@ def ingest_sequence(
 
 
 @router.get("/{sequence_id}")
-def get_sequence(sequence_id: int, _user: ViewerUser, session: SessionDep) -> SequencePublic:
+def get_sequence(sequence_id: IdPath, _user: ViewerUser, session: SessionDep) -> SequencePublic:
     return SequencePublic.model_validate(
         sequence_service.get_sequence(session, sequence_id=sequence_id)
     )
@@ -74,7 +76,7 @@ def get_sequence(sequence_id: int, _user: ViewerUser, session: SessionDep) -> Se
 
 @router.patch("/{sequence_id}")
 def update_sequence(
-    sequence_id: int, body: SequenceUpdate, lead: LeadUser, session: SessionDep
+    sequence_id: IdPath, body: SequenceUpdate, lead: LeadUser, session: SessionDep
 ) -> SequencePublic:
     sequence = sequence_service.update_sequence(
         session, sequence_id=sequence_id, data=body, actor_id=lead.id
@@ -84,7 +86,7 @@ def update_sequence(
 
 @router.delete("/{sequence_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_sequence(
-    sequence_id: int, lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+    sequence_id: IdPath, lead: LeadUser, session: SessionDep, runtime: RuntimeDep
 ) -> None:
     sequence_service.delete_sequence(
         session, sequence_id=sequence_id, data_dir=runtime.settings.data_dir, actor_id=lead.id
@@ -93,7 +95,7 @@ def delete_sequence(
 
 @router.get("/{sequence_id}/frames")
 def list_frames(
-    sequence_id: int,
+    sequence_id: IdPath,
     _user: ViewerUser,
     session: SessionDep,
     limit: Limit = 1000,

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, status
 
-from app.api.deps import AdminUser, SessionDep
+from app.api.deps import AdminUser, RuntimeDep, SessionDep, request_token
 from app.api.listing import Page
+from app.api.params import IdPath
 from app.models import UserCreate, UserPublic, UserUpdate
+from app.services import auth as auth_service
 from app.services import users as user_service
 
 router = APIRouter(prefix="/api/users", tags=["users"])
@@ -25,13 +27,23 @@ def create_user(body: UserCreate, admin: AdminUser, session: SessionDep) -> User
 
 
 @router.get("/{user_id}")
-def get_user(user_id: int, _admin: AdminUser, session: SessionDep) -> UserPublic:
+def get_user(user_id: IdPath, _admin: AdminUser, session: SessionDep) -> UserPublic:
     return UserPublic.model_validate(user_service.get_user(session, user_id=user_id))
 
 
 @router.patch("/{user_id}")
 def update_user(
-    user_id: int, body: UserUpdate, admin: AdminUser, session: SessionDep
+    user_id: IdPath,
+    body: UserUpdate,
+    admin: AdminUser,
+    session: SessionDep,
+    request: Request,
+    runtime: RuntimeDep,
 ) -> UserPublic:
-    user = user_service.update_user(session, user_id=user_id, data=body, actor_id=admin.id)
+    """Change a user; a password change signs the user out everywhere (but this session)."""
+    token = request_token(request)
+    keep = auth_service.token_hash(token, secret_key=runtime.secret_key) if token else None
+    user = user_service.update_user(
+        session, user_id=user_id, data=body, actor_id=admin.id, keep_token_hash=keep
+    )
     return UserPublic.model_validate(user)

@@ -29,5 +29,7 @@ def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
             actor_id=None,
             executor=executor,
             on_progress=ctx.progress_callback(0.0, 0.99),
+            allowed_roots=settings.allowed_import_roots,
+            limits=settings.ingest_limits,
         )
     return {"sequence_id": sequence.id, "name": sequence.name, "frames": sequence.frame_count}

@@ -57,7 +57,12 @@ def cluster(ctx: JobContext, params: clustering_service.ClusterJobParams) -> dic
     counts: dict[str, int] = {}
     for c in clusters:
         counts[str(c.status)] = counts.get(str(c.status), 0) + 1
-    return {"cluster_set_id": run.id, "clusters": len(clusters), "by_status": counts}
+    return {
+        "cluster_set_id": run.id,
+        "clusters": len(clusters),
+        "by_status": counts,
+        "summary": run.params.get("summary"),
+    }
 
 
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
@@ -108,6 +113,7 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
             executor=executor,
             on_progress=progress,
             job_id=ctx.job_id,
+            export_roots=ctx.settings.allowed_export_roots,
         )
         return {"dataset_id": dataset.id, "path": dataset.path, "frames": dataset.frame_count}
 
