@@ -92,3 +92,32 @@ def test_first_k_true_rule() -> None:
     idx, count = ops.first_k_true(mask, 4)
     assert idx.tolist() == [[1, 3, 4, 1], [0, 0, 0, 0], [0, 1, 2, 3]]
     assert count.tolist() == [3, 0, 4]
+
+
+def test_three_nn_ties_and_sparse_known_points() -> None:
+    # Known points far apart (the radius must grow) and an exact tie (lowest index wins).
+    known = torch.tensor([[[0.0, 0, 0], [10, 0, 0], [-10, 0, 0], [0, 50, 0], [0, 0, 3]]])
+    unknown = torch.tensor([[[0.0, 0, 0], [0, 0, 1.5], [0, 100, 0]]])
+    d2, idx = ops.three_nn(unknown, known)
+    assert idx.tolist() == [[[0, 4, 1], [0, 4, 1], [3, 0, 4]]]
+    assert d2[0, 1].tolist() == [2.25, 2.25, 102.25]
+    ref_d2, ref_idx = three_nn_naive(unknown.numpy(), known.numpy())
+    np.testing.assert_array_equal(idx.numpy(), ref_idx)
+    np.testing.assert_array_equal(d2.numpy(), ref_d2)
+    # float64 clouds take the all-pairs path: same answer.
+    d64, i64 = ops.three_nn(unknown.double(), known.double())
+    assert i64.tolist() == idx.tolist()
+    assert d64.tolist() == d2.double().tolist()
+
+
+def test_three_nn_on_forest_like_cloud_matches_naive() -> None:
+    rng = np.random.default_rng(8)
+    ground = np.column_stack([rng.uniform(1, 15, 600), rng.uniform(-8, 8, 600), np.full(600, -1.2)])
+    trunk = np.column_stack([5 + 0.2 * np.cos(a := rng.uniform(0, 6.3, 300)), 0.2 * np.sin(a),
+                             rng.uniform(-1.2, 3, 300)])  # fmt: skip
+    cloud = np.concatenate([ground, trunk]).astype(np.float32)[None]
+    known = cloud[:, ::7].copy()
+    d2, idx = ops.three_nn(torch.from_numpy(cloud), torch.from_numpy(known))
+    ref_d2, ref_idx = three_nn_naive(cloud, known)
+    np.testing.assert_array_equal(idx.numpy(), ref_idx)
+    np.testing.assert_array_equal(d2.numpy(), ref_d2)

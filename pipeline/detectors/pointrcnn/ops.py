@@ -166,34 +166,72 @@ def ball_query(
     batch, n_points, _ = xyz.shape
     n_centres = centres.shape[1]
     device = xyz.device
-    r = float(radius_m)
+    query_batch = torch.arange(batch, device=device).repeat_interleave(n_centres)
+    found = _radius_search(
+        xyz, centres.reshape(-1, 3), query_batch, float(radius_m), n_neighbours, by_distance=False
+    )
+    count = (found < n_points).sum(dim=-1)
+    cyclic = torch.arange(n_neighbours, device=device) % count.clamp(min=1)[:, None]
+    chosen = torch.gather(found, 1, cyclic)
+    idx = torch.where(count[:, None] > 0, chosen, torch.zeros_like(chosen))
+    return idx.reshape(batch, n_centres, n_neighbours), count.reshape(batch, n_centres)
+
+
+#: Sentinel key of "no point" in :func:`_radius_search` by distance.
+_NO_KEY = torch.iinfo(torch.int64).max
+
+
+def _radius_search(
+    xyz: torch.Tensor,
+    queries: torch.Tensor,
+    query_batch: torch.Tensor,
+    radius_m: float,
+    k: int,
+    *,
+    by_distance: bool,
+) -> torch.Tensor:
+    """The ``k`` smallest keys of the points within ``radius_m`` of each query.
+
+    ``xyz`` (B, N, 3); ``queries`` (Q, 3) with their cloud ``query_batch`` (Q,). A point's key is
+    its index in its cloud (``by_distance=False``; "none" is ``N``), or ``(bits of its float32
+    squared distance) << 32 | index`` (``by_distance=True``: ordered by distance, then index;
+    "none" is :data:`_NO_KEY`). Returns (Q, k) int64 keys in increasing order.
+
+    Points are bucketed into columns of width ``radius_m`` along x and sorted by (cloud, column,
+    y); a column's points whose y lies within ``radius_m`` of a query's are then one contiguous
+    run (two binary searches). Each query looks only at the runs of the (at most four) columns
+    its ball can touch; runs are processed in blocks of similar length, each padded to its
+    longest run, and their ``k`` smallest keys are merged.
+    """
+    batch, n_points, _ = xyz.shape
+    device = xyz.device
+    n_queries = queries.shape[0]
+    none = _NO_KEY if by_distance else n_points
+    r = radius_m
     r2 = r * r
     margin = r * (1 + 1e-5) + 1e-6  # a superset of the ball's x and y ranges
-    # Column of every point; (column, y) as one float64 sort key per cloud.
     x64, y64 = xyz[..., 0].double(), xyz[..., 1].double()
-    x0 = x64.amin(dim=1, keepdim=True) - 2 * margin
-    y0 = y64.amin(dim=1, keepdim=True) - 2 * margin
-    stride = float((y64 - y0).amax()) + 4 * margin + 1.0  # > any y offset a query can reach
-    column = torch.floor((x64 - x0) / r)
-    sorted_key, order = torch.sort(column * stride + (y64 - y0), dim=1, stable=True)
-    # Runs: for each centre, columns c_lo .. c_lo + 3 (those past c_hi are empty).
-    cx, cy = centres[..., 0].double(), centres[..., 1].double()
-    c_lo = torch.floor((cx - margin - x0) / r)
-    c_hi = torch.floor((cx + margin - x0) / r)
-    cols = c_lo.unsqueeze(-1) + torch.arange(4, device=device, dtype=torch.float64)  # (B, M, 4)
-    base = cols * stride + (cy - y0).unsqueeze(-1)
-    lo = torch.searchsorted(sorted_key, (base - margin).reshape(batch, n_centres * 4))
-    hi = torch.searchsorted(sorted_key, (base + margin).reshape(batch, n_centres * 4), right=True)
-    lo, hi = lo.reshape(-1, 4), hi.reshape(-1, 4)
-    width = torch.where(cols.reshape(-1, 4) <= c_hi.reshape(-1, 1), hi - lo, 0).reshape(-1)
-    lo = lo.reshape(-1)
+    x0 = x64.amin(dim=1) - 2 * margin  # (B,)
+    y0 = y64.amin(dim=1) - 2 * margin
+    stride = float((y64 - y0[:, None]).amax()) + 4 * margin + 1.0  # > any y offset reachable
+    column = torch.floor((x64 - x0[:, None]) / r)
+    cloud_span = (float(column.amax()) + 8.0) * stride  # > any column key of one cloud
+    cloud = torch.arange(batch, device=device, dtype=torch.float64)[:, None] * cloud_span
+    sorted_key, order = torch.sort((cloud + column * stride + (y64 - y0[:, None])).reshape(-1),
+                                   stable=True)  # fmt: skip
+    qb = query_batch
+    cx, cy = queries[:, 0].double() - x0[qb], queries[:, 1].double() - y0[qb]
+    c_lo = torch.floor((cx - margin) / r)
+    c_hi = torch.floor((cx + margin) / r)
+    cols = c_lo[:, None] + torch.arange(4, device=device, dtype=torch.float64)  # (Q, 4)
+    base = qb.double()[:, None] * cloud_span + cols * stride + cy[:, None]
+    lo = torch.searchsorted(sorted_key, (base - margin).reshape(-1))
+    hi = torch.searchsorted(sorted_key, (base + margin).reshape(-1), right=True)
+    width = torch.where((cols <= c_hi[:, None]).reshape(-1), hi - lo, 0)
     flat_xyz = xyz.reshape(batch * n_points, 3)
-    flat_order = (order + torch.arange(batch, device=device)[:, None] * n_points).reshape(-1)
-    row_centre = torch.arange(batch * n_centres, device=device).repeat_interleave(4)
-    row_base = (row_centre // n_centres) * n_points  # first flat index of the row's cloud
-    centre_xyz = centres.reshape(-1, 3)
-    # Per run, its first n_neighbours inside points (index n_points = none), then merged.
-    firsts = torch.full((len(width), n_neighbours), n_points, dtype=torch.long, device=device)
+    row_query = torch.arange(n_queries, device=device).repeat_interleave(4)
+    row_base = qb[row_query] * n_points  # first flat index of the row's cloud
+    firsts = torch.full((len(width), k), none, dtype=torch.long, device=device)
     by_width = torch.argsort(width)
     widths = width[by_width].cpu().numpy()
     start = int(np.searchsorted(widths, 0, side="right"))  # empty runs stay "none"
@@ -204,23 +242,22 @@ def ball_query(
         sel = by_width[start:stop]
         span = int(widths[stop - 1])
         slots = torch.arange(span, device=device)
-        pos = (lo[sel, None] + slots).clamp(max=n_points - 1)  # (R, span) in sorted order
-        cand = flat_order[row_base[sel, None] + pos]  # flat point indices
-        d = flat_xyz[cand] - centre_xyz[row_centre[sel], None, :]
+        pos = (lo[sel, None] + slots).clamp(max=batch * n_points - 1)  # in sorted order
+        cand = order[pos]  # flat point indices
+        d = flat_xyz[cand] - queries[row_query[sel], None, :]
         d2 = (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]
         inside = (slots < width[sel, None]) & (d2 <= r2)
         local = cand - row_base[sel, None]  # index within the cloud
-        key = torch.where(inside, local, torch.full_like(local, n_points))
-        kk = min(n_neighbours, span)
+        if by_distance:
+            bits = d2.to(torch.float32).view(torch.int32).to(torch.int64)  # d2 >= 0: monotone
+            key = torch.where(inside, (bits << 32) | local, _NO_KEY)
+        else:
+            key = torch.where(inside, local, n_points)
+        kk = min(k, span)
         firsts[sel, :kk] = torch.topk(key, kk, dim=-1, largest=False, sorted=True).values
         start = stop
-    merged = firsts.reshape(batch * n_centres, 4 * n_neighbours)
-    found = torch.topk(merged, n_neighbours, dim=-1, largest=False, sorted=True).values
-    count = (found < n_points).sum(dim=-1)
-    cyclic = torch.arange(n_neighbours, device=device) % count.clamp(min=1)[:, None]
-    chosen = torch.gather(found, 1, cyclic)
-    idx = torch.where(count[:, None] > 0, chosen, torch.zeros_like(chosen))
-    return idx.reshape(batch, n_centres, n_neighbours), count.reshape(batch, n_centres)
+    merged = firsts.reshape(n_queries, 4 * k)
+    return torch.topk(merged, k, dim=-1, largest=False, sorted=True).values
 
 
 def gather_points(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -237,7 +274,11 @@ def group_points(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 def three_nn(unknown: torch.Tensor, known: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The three nearest ``known`` points of every ``unknown`` point.
+    """The three nearest ``known`` points of every ``unknown`` point (ties: lowest index).
+
+    For float32 clouds, a radius search (:func:`_radius_search`) with a radius that starts at
+    about twice the mean spacing of the known points and doubles for the queries that found
+    fewer than three; any other dtype compares all pairs.
 
     Parameters
     ----------
@@ -253,14 +294,44 @@ def three_nn(unknown: torch.Tensor, known: torch.Tensor) -> tuple[torch.Tensor, 
     """
     if known.shape[1] < 3:
         raise ValueError(f"three_nn needs at least 3 known points, got {known.shape[1]}")
+    if unknown.dtype != torch.float32 or known.dtype != torch.float32:
+        return _three_nn_all_pairs(unknown, known)
+    batch, n_unknown, _ = unknown.shape
+    device = unknown.device
+    lo = torch.minimum(unknown.amin(dim=1), known.amin(dim=1)).double()  # (B, 3)
+    hi = torch.maximum(unknown.amax(dim=1), known.amax(dim=1)).double()
+    diagonal = float((hi - lo).norm(dim=1).amax())
+    extent = (hi - lo)[:, :2].clamp(min=1e-3)
+    radius = max(1e-3, 2.0 * float((extent[:, 0] * extent[:, 1] / known.shape[1]).amax().sqrt()))
+    queries = unknown.reshape(-1, 3)
+    query_batch = torch.arange(batch, device=device).repeat_interleave(n_unknown)
+    keys = torch.full((batch * n_unknown, 3), _NO_KEY, dtype=torch.long, device=device)
+    todo = torch.arange(batch * n_unknown, device=device)
+    while todo.numel():  # over radius doublings (a few), never over points
+        got = _radius_search(known, queries[todo], query_batch[todo], radius, 3, by_distance=True)
+        done = got[:, 2] != _NO_KEY
+        keys[todo[done]] = got[done]
+        todo = todo[~done]
+        if radius > 2 * diagonal + 1.0:  # every known point was within reach
+            raise AssertionError("three_nn: radius search failed to find three points")
+        radius *= 2
+    idx = keys & 0xFFFFFFFF
+    d2 = (keys >> 32).to(torch.int32).view(torch.float32)
+    return d2.reshape(batch, n_unknown, 3), idx.reshape(batch, n_unknown, 3)
+
+
+def _three_nn_all_pairs(
+    unknown: torch.Tensor, known: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`three_nn` over all pairs (blocks of queries; a stable sort orders ties by index)."""
     batch, n_unknown, _ = unknown.shape
     step = _row_block(batch, n_unknown, known.shape[1])
     d_parts, i_parts = [], []
     for start in range(0, n_unknown, step):
         d2 = squared_distances(unknown[:, start : start + step], known)
-        best = torch.topk(d2, 3, dim=-1, largest=False, sorted=True)
-        d_parts.append(best.values)
-        i_parts.append(best.indices)
+        values, indices = torch.sort(d2, dim=-1, stable=True)
+        d_parts.append(values[..., :3])
+        i_parts.append(indices[..., :3])
     return torch.cat(d_parts, dim=1), torch.cat(i_parts, dim=1)
 
 
