@@ -1,25 +1,24 @@
-"""``arborist train / detect / track / evaluate``: detectors, the tracker and their evaluation."""
+"""``arborist train / detect / track / evaluate``: detectors, the tracker and their evaluation.
+
+The services (and through them PyTorch, SciPy, SQLAlchemy) are imported inside each command, so
+``arborist --help`` stays light.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import typer
-from sqlmodel import Session
 
-from app.cli.common import fail, open_runtime
-from app.db.engine import session_scope
-from app.jobs.executors import make_executor
-from app.runtime import Runtime
-from app.services import detection as detection_service
-from app.services import evaluation as evaluation_service
-from app.services import model_runs as model_service
-from app.services import sequences as sequence_service
-from app.services import tracking as tracking_service
-from app.services.errors import DomainError
+from app.cli.common import build_params, domain_errors, open_runtime
+
+if TYPE_CHECKING:
+    from sqlmodel import Session
+
+    from app.runtime import Runtime
 
 SequenceName = Annotated[str, typer.Argument(help="Sequence name.")]
 ModelName = Annotated[str, typer.Option("--model", help="A trained model's name, or baseline.")]
@@ -27,17 +26,17 @@ ModelName = Annotated[str, typer.Option("--model", help="A trained model's name,
 
 @contextmanager
 def _session() -> Iterator[tuple[Runtime, Session]]:
+    from app.db.engine import session_scope
+
     runtime = open_runtime()
     try:
-        with session_scope(runtime.engine) as session:
+        with domain_errors(), session_scope(runtime.engine) as session:
             yield runtime, session
-    except DomainError as exc:
-        fail(exc.detail)
     finally:
         runtime.close()
 
 
-def _bar(total_label: str) -> detection_service.ProgressCallback:
+def _bar(total_label: str) -> Callable[[int, int], None]:
     def progress(done: int, total: int) -> None:
         if done == total or done % 10 == 0:
             typer.echo(f"{total_label}: {done}/{total} frames", err=True)
@@ -63,13 +62,12 @@ def train(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """Train a detector on one or more of the project's KITTI exports (train/val as written)."""
-    try:
-        spec = model_service.TrainSpec(
-            name=name, kind=model, exports=exports, epochs=epochs, max_minutes=max_minutes,
-            device=device, seed=seed,
-        )  # fmt: skip
-    except ValueError as exc:
-        fail(str(exc), code=2)
+    from app.services import model_runs as model_service
+
+    spec = build_params(
+        model_service.TrainSpec, {"kind": "--model"}, name=name, kind=model, exports=exports,
+        epochs=epochs, max_minutes=max_minutes, device=device, seed=seed,
+    )  # fmt: skip
 
     def progress(fraction: float, message: str) -> None:
         typer.echo(f"{name}: {message} ({fraction:.0%})", err=True)
@@ -108,6 +106,10 @@ def detect(
     ] = None,
 ) -> None:
     """Run a registered model, or the paper's DBSCAN baseline, over a sequence's frames."""
+    from app.jobs.executors import make_executor
+    from app.services import detection as detection_service
+    from app.services import sequences as sequence_service
+
     with _session() as (runtime, session):
         data_dir = runtime.settings.data_dir
         seq = sequence_service.get_sequence_by_name(session, name=sequence)
@@ -140,6 +142,10 @@ def track(
     ] = None,
 ) -> None:
     """Track the latest detection run of a model (detecting first when there is none)."""
+    from app.jobs.executors import make_executor
+    from app.services import sequences as sequence_service
+    from app.services import tracking as tracking_service
+
     with _session() as (runtime, session):
         data_dir = runtime.settings.data_dir
         seq = sequence_service.get_sequence_by_name(session, name=sequence)
@@ -168,6 +174,10 @@ def evaluate(
     ] = False,
 ) -> None:
     """Compare detectors (and their tree maps) with the sequence's ground truth."""
+    from app.jobs.executors import make_executor
+    from app.services import evaluation as evaluation_service
+    from app.services import sequences as sequence_service
+
     with _session() as (runtime, session):
         seq = sequence_service.get_sequence_by_name(session, name=sequence)
         executor = make_executor(runtime.settings)
