@@ -31,6 +31,7 @@ def test_same_labels_for_any_thread_count_and_parts(monkeypatch: pytest.MonkeyPa
     expected = dbscan(points, eps_m=0.1, min_samples=6)
     threads = numba.get_num_threads()
     monkeypatch.setattr(module, "_MIN_PART_COLUMNS", 1)
+    monkeypatch.setattr(module, "_PARALLEL_MIN_POINTS", 0)
     try:
         for n_threads in sorted({1, threads}):
             numba.set_num_threads(n_threads)
@@ -91,3 +92,13 @@ def test_memory_bound_covers_the_grid() -> None:
     bound = dbscan_memory_bytes(len(points), grid.n_cells, 10)
     assert grid.nbytes < bound
     assert bound < 200 * len(points) + 100 * grid.n_cells
+
+
+def test_small_inputs_run_on_one_thread_and_restore_the_count() -> None:
+    threads = numba.get_num_threads()
+    points = _forest_like(23)
+    assert len(points) < module._PARALLEL_MIN_POINTS
+    small = dbscan(points, eps_m=0.1, min_samples=6)
+    assert numba.get_num_threads() == threads
+    _assert_same_clustering(points, 0.1, 6)
+    assert small.n_clusters > 1

@@ -65,6 +65,9 @@ _KEPT_NEIGHBOURS = 15
 #: Blocks of columns a thread takes at a time (dynamic scheduling: a thread that the machine's
 #: other work slows down takes fewer).
 _CHUNK_BLOCKS = 4
+#: Fewer points than this are clustered on one thread: the work is a few tens of milliseconds, and
+#: waking and joining the other threads (OpenMP's spinning threads, on a busy machine) costs more.
+_PARALLEL_MIN_POINTS = 200_000
 #: Parts of the connectivity step per thread, and the fewest columns in a part.
 _PARTS_PER_THREAD = 4
 _MIN_PART_COLUMNS = 64
@@ -111,6 +114,18 @@ def dbscan(points: npt.ArrayLike, *, eps_m: float = 0.1, min_samples: int = 10) 
     if not np.isfinite(pts.sum()) and not np.all(np.isfinite(pts)):
         raise ValueError("points must be finite (drop NaN rows first)")
 
+    threads = numba.get_num_threads()
+    if n < _PARALLEL_MIN_POINTS and threads > 1:
+        numba.set_num_threads(1)  # for this thread's kernel launches only
+        try:
+            return _dbscan(pts, eps_m, min_samples)
+        finally:
+            numba.set_num_threads(threads)
+    return _dbscan(pts, eps_m, min_samples)
+
+
+def _dbscan(pts: npt.NDArray[np.float64], eps_m: float, min_samples: int) -> DbscanResult:
+    n = len(pts)
     grid = build_grid(pts, eps_m)
     reach2 = (1.0 / SIDE_FRACTION) ** 2
     sure, skip = reach2 * (1 - _REACH_MARGIN), reach2 * (1 + _REACH_MARGIN)
