@@ -1,6 +1,9 @@
-"""The Models page in a real browser: launch training -> live curves -> the finished model."""
+"""Models and Evaluations pages in a real browser: training -> live curves -> the model; a
+report's plots and tables."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
@@ -78,4 +81,62 @@ def test_launch_training_watch_curves_then_model_page(
     expect(page.locator("#detect-form")).to_be_visible()
     download = page.request.get(page.locator("#detail-download").get_attribute("href") or "")
     assert download.ok and len(download.body()) > 0
+    assert page_errors == []
+
+
+@pytest.mark.slow
+def test_evaluation_page_shows_the_report_plots_and_tables(
+    page: Page, arborist_server: Server, page_errors: list[str], tmp_path: Path
+) -> None:
+    from app.db.engine import session_scope
+    from app.runtime import Runtime
+    from app.services import detection, evaluation, ingest
+    from app.settings import Settings
+    from pipeline.sim import generate_sequence
+    from tests.support.pipeline import SMALL_SIM
+
+    source = tmp_path / "sim"
+    generate_sequence(source, SMALL_SIM)
+    runtime = Runtime.open(Settings(data_dir=arborist_server.data_dir))
+    try:
+        with session_scope(runtime.engine) as session:
+            sequence = ingest.ingest_sequence(
+                session, sequences_dir=runtime.settings.sequences_dir,
+                data_dir=arborist_server.data_dir, path=source, name="eval-walk", actor_id=None,
+            )  # fmt: skip
+            detection.detect(
+                session, data_dir=arborist_server.data_dir, sequence_id=sequence.id or 0,
+                model="baseline", baseline=detection.BaselineParams(min_cluster_points=300),
+                actor_id=None,
+            )  # fmt: skip
+            report = evaluation.evaluate(
+                session, data_dir=arborist_server.data_dir, sequence_id=sequence.id or 0,
+                models=["baseline"], track=True, actor_id=None,
+            )  # fmt: skip
+            report_id = report.id
+    finally:
+        runtime.close()
+
+    login = page.request.post(
+        "/api/auth/login", data={"username": LEAD_NAME, "password": LEAD_PASSWORD}
+    )
+    assert login.ok, login.text()
+    page.goto("/")
+    page.click("nav >> text=Evaluations")
+    expect(page).to_have_title("Evaluations · Arborist")
+    page.click(f"#evals-table >> text=#{report_id}")
+    expect(page.locator("#report")).to_have_attribute("data-evaluation-id", str(report_id))
+    images = page.locator("#report-plots img")
+    expect(images).to_have_count(3)
+    for k in range(3):
+        image = images.nth(k)
+        expect(image).to_be_visible()
+        page.wait_for_function(
+            "img => img.complete && img.naturalWidth > 100", arg=image.element_handle()
+        )
+    totals = page.locator("#totals-table tbody tr")
+    expect(totals).to_have_count(2)
+    expect(totals.nth(0).locator("td").nth(0)).to_have_text("baseline")
+    expect(totals.nth(1).locator("td").nth(0)).to_have_text("tracker (baseline)")
+    expect(page.locator("#bins-table tbody tr").first).to_be_visible()
     assert page_errors == []
