@@ -73,7 +73,8 @@ def test_user_add_generated_and_stdin_passwords(tmp_path: Path) -> None:
     bad_role = run_cli(tmp_path, "user", "add", "dave", "--role", "god")
     assert bad_role.returncode == 2
     listing = run_cli(tmp_path, "user", "list")
-    assert [ln.split()[1] for ln in listing.stdout.splitlines()] == ["alice", "bob"]
+    assert listing.stdout.splitlines()[0].split() == ["ID", "USERNAME", "ROLE", "ACTIVE"]
+    assert [ln.split()[1] for ln in listing.stdout.splitlines()[2:]] == ["alice", "bob"]
 
 
 def test_db_upgrade_current_downgrade(tmp_path: Path) -> None:

@@ -6,11 +6,12 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
+from app.db.engine import session_scope
 from app.jobs.worker import Worker
 from app.models import Role, User
 from app.runtime import Runtime
 from tests.conftest import bearer
-from tests.test_model_runs import SMALL_BEV, tiny_export
+from tests.test_model_runs import SMALL_BEV, _sequence, tiny_export
 
 
 def _body(export: Path, name: str = "api-m") -> dict[str, object]:
@@ -56,6 +57,25 @@ def test_leads_train_annotators_cannot_then_metrics_download_delete(
 
     no_seq = client.post(f"/api/models/{model_id}/detect", json={"sequence_id": 5}, headers=lead)
     assert no_seq.status_code == 404
+    with session_scope(runtime.engine) as session:
+        seq_id = _sequence(session, runtime.settings.data_dir).id
+    bad_frames = client.post(
+        f"/api/models/{model_id}/detect", json={"sequence_id": seq_id, "frames": "5:9"},
+        headers=lead,
+    )  # fmt: skip
+    assert bad_frames.status_code == 422 and "select none" in bad_frames.json()["detail"]
+    queued = client.post(
+        f"/api/models/{model_id}/detect", json={"sequence_id": seq_id, "frames": "0:2"},
+        headers=lead,
+    )  # fmt: skip
+    assert queued.status_code == 202 and queued.json()["kind"] == "model.detect"
+    assert Worker(engine=runtime.engine, settings=runtime.settings).run_once() is not None
+    runs = client.get(f"/api/sequences/{seq_id}/detection-runs", headers=annotator).json()
+    assert [(r["detector"], r["frames"]) for r in runs["data"]] == [("api-m", [0, 1])]
+    rows = client.get(f"/api/detection-runs/{runs['data'][0]['id']}/detections", headers=annotator)
+    assert sorted(rows.json()["frames"]) == ["0", "1"]
+    for found in rows.json()["frames"].values():
+        assert all(set(d) >= {"x_m", "y_m", "diameter_m", "score"} for d in found)
     assert client.delete(f"/api/models/{model_id}", headers=annotator).status_code == 403
     assert client.delete(f"/api/models/{model_id}", headers=lead).status_code == 204
     assert client.get(f"/api/models/{model_id}", headers=lead).status_code == 404

@@ -107,3 +107,20 @@ def test_track_refuses_bad_parameters_and_stores_nothing(
         )
     assert tracking_service.list_track_runs(session, sequence_id=sequence.id or 0) == []
     assert not (data_dir / "sequences/7/trackruns").exists()
+
+
+def test_map_track_job_through_the_worker(runtime: Runtime, session: Session) -> None:
+    from app.jobs.worker import Worker
+    from app.models import JobStatus
+    from app.services import jobs as job_service
+
+    sequence = scripted(session, runtime.settings.data_dir)
+    job = job_service.enqueue(
+        session, kind="map.track", params={"sequence_id": sequence.id, "model": "baseline"},
+        actor_id=None,
+    )  # fmt: skip
+    assert Worker(engine=runtime.engine, settings=runtime.settings).run_once() is not None
+    session.expire_all()
+    done = job_service.get_job(session, job_id=job.id or 0)
+    assert done.status == JobStatus.succeeded, done.error
+    assert done.result["trees"] == 2

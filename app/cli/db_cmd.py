@@ -6,16 +6,16 @@ from typing import Annotated
 
 import typer
 
-from app.db import migrate
-from app.db.engine import make_engine
-from app.settings import get_settings
-
 app = typer.Typer(help="Database schema migrations.", no_args_is_help=True)
 
 
 @app.command()
 def upgrade(revision: Annotated[str, typer.Argument(help="Target revision.")] = "head") -> None:
     """Apply migrations up to REVISION (default: the newest)."""
+    from app.db import migrate
+    from app.db.engine import make_engine
+    from app.settings import get_settings
+
     settings = get_settings()
     settings.prepare()
     url = settings.resolved_database_url
@@ -30,6 +30,10 @@ def downgrade(
     revision: Annotated[str, typer.Argument(help="Target revision, e.g. -1 or base.")],
 ) -> None:
     """Revert migrations down to REVISION."""
+    from app.db import migrate
+    from app.db.engine import make_engine
+    from app.settings import get_settings
+
     url = get_settings().resolved_database_url
     migrate.downgrade(url, revision)
     engine = make_engine(url)
@@ -40,6 +44,10 @@ def downgrade(
 @app.command()
 def current() -> None:
     """Show the database's revision and the newest one this version knows."""
+    from app.db import migrate
+    from app.db.engine import make_engine
+    from app.settings import get_settings
+
     engine = make_engine(get_settings().resolved_database_url)
     typer.echo(f"current: {migrate.current_revision(engine) or 'none'}")
     typer.echo(f"head:    {migrate.head_revision()}")

@@ -7,13 +7,9 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from tqdm import tqdm
 
 from app.cli.common import fail, open_runtime
-from app.db.engine import session_scope
-from app.jobs.executors import make_executor
-from app.services import ingest as ingest_service
-from app.services.errors import DomainError
+from app.cli.options import IngestFormat
 
 
 def _parse_options(items: list[str]) -> dict[str, Any]:
@@ -32,7 +28,9 @@ def _parse_options(items: list[str]) -> dict[str, Any]:
 def ingest(
     path: Annotated[Path, typer.Argument(help="Recording folder or file.")],
     name: Annotated[str, typer.Option("--name", help="Name of the new sequence.")],
-    fmt: Annotated[str, typer.Option("--format", help="Recording format, or auto.")] = "auto",
+    fmt: Annotated[
+        IngestFormat, typer.Option("--format", help="Recording format, or auto (detected).")
+    ] = IngestFormat.auto,
     option: Annotated[
         list[str] | None,
         typer.Option(
@@ -50,6 +48,13 @@ def ingest(
     left/ + right/ with calib.txt or calibration.yaml), depth (depth/ PNGs), pointfiles (PLY, PCD,
     LAS, LAZ per frame) and rosbag (ROS 1 .bag or ROS 2 folder).
     """
+    from tqdm import tqdm
+
+    from app.db.engine import session_scope
+    from app.jobs.executors import make_executor
+    from app.services import ingest as ingest_service
+    from app.services.errors import DomainError
+
     options = _parse_options(option or [])
     runtime = open_runtime()
     executor = make_executor(runtime.settings)
@@ -68,7 +73,7 @@ def ingest(
                 data_dir=runtime.settings.data_dir,
                 path=path,
                 name=name,
-                fmt=fmt,
+                fmt=fmt.value,
                 options=options,
                 description=description,
                 actor_id=None,

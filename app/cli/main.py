@@ -1,4 +1,11 @@
-"""The ``arborist`` command line. Each command opens the runtime it needs; nothing at import time."""
+"""The ``arborist`` command line. Each command opens the runtime it needs; nothing at import time.
+
+The command modules import the services, the pipeline and the database inside their commands,
+so ``arborist --help`` loads only typer (no SQLAlchemy, SciPy, Open3D or PyTorch). Help is
+plain text (no rich boxes): flags show no ``<bool>``, choices show as ``<a|b>``. :func:`main`
+prints every usage error, and any parameter validation error that escapes a command, as one
+``error: ...`` sentence.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +26,7 @@ from app.cli import (
     storage_cmd,
     user_cmd,
 )
-from app.cli.common import fail, open_runtime
+from app.cli.common import error_sentence, fail, open_runtime, plain, should_sentence
 
 app = typer.Typer(
     name="arborist",
@@ -27,6 +34,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
 app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
@@ -138,15 +146,56 @@ def demo(
     serve(host=host, port=port, worker=True)
 
 
-def main() -> None:
+def _click_exception() -> type[Exception]:
+    """The base class of the usage errors typer raises (typer vendors click since 0.2x)."""
     try:
-        app()
+        from typer._click.exceptions import ClickException
+    except ImportError:  # pragma: no cover - typer that still uses the click package
+        from click.exceptions import ClickException  # type: ignore[assignment,no-redef,unused-ignore]
+    return ClickException
+
+
+def usage_sentence(exc: Exception) -> str:
+    """Click's message of a usage error (``Invalid value for '--ground': ...``), made plain;
+    a type error reads ``'--eps-m' should be a valid number, ...``."""
+    param = getattr(exc, "param", None)
+    message = getattr(exc, "message", None)
+    if param is not None and isinstance(message, str):
+        names = getattr(param, "opts", None) or [getattr(param, "name", "the value")]
+        sentence = should_sentence(f"'{names[0]}'", message)
+        if sentence is not None:
+            return sentence
+    format_message = getattr(exc, "format_message", None)
+    text = format_message() if callable(format_message) else str(exc)
+    return plain(str(text))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the command line; exit with its status (2 for a usage or parameter error)."""
+    usage_error = _click_exception()
+    try:
+        code = app(args=argv, prog_name="arborist", standalone_mode=False)
     except KeyboardInterrupt:
         sys.exit(130)
+    except usage_error as exc:
+        typer.secho(f"error: {usage_sentence(exc)}", fg=typer.colors.RED, err=True)
+        ctx = getattr(exc, "ctx", None)
+        if ctx is not None:
+            typer.echo(f"Try '{ctx.command_path} --help' for help.", err=True)
+        sys.exit(int(getattr(exc, "exit_code", 2)))
+    except typer.Abort:
+        typer.echo("Aborted.", err=True)
+        sys.exit(1)
+    except ValueError as exc:
+        if type(exc).__name__ != "ValidationError":
+            raise
+        typer.secho(f"error: {error_sentence(exc)}", fg=typer.colors.RED, err=True)
+        sys.exit(2)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover
     main()
 
 
-__all__ = ["app", "fail", "main"]
+__all__ = ["app", "fail", "main", "usage_sentence"]

@@ -1,31 +1,28 @@
-"""``arborist fuse / cluster / review / labels / sparsify / export``: the pipeline stages."""
+"""``arborist fuse / cluster / review / labels / sparsify / export``: the pipeline stages.
+
+The services (and through them SciPy, Open3D, SQLAlchemy) are imported inside each command, so
+``arborist --help`` stays light; option defaults come from :mod:`app.cli.options`.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
-from sqlmodel import Session
-from tqdm import tqdm
 
-from app.cli.common import fail, open_runtime
-from app.db.engine import session_scope
-from app.jobs.executors import make_executor
-from app.models import Sequence
-from app.runtime import Runtime
-from app.services import clustering as clustering_service
-from app.services import detection as detection_service
-from app.services import exports as export_service
-from app.services import labeling as labeling_service
-from app.services import mapping as mapping_service
-from app.services import review as review_service
-from app.services import sequences as sequence_service
-from app.services.errors import DomainError
-from app.services.storage import ProgressCallback
-from pipeline.executor import Executor
+from app.cli import options as opt
+from app.cli.common import build_params, domain_errors, fail, open_runtime
+
+if TYPE_CHECKING:
+    from sqlmodel import Session
+
+    from app.models import Sequence
+    from app.runtime import Runtime
+    from app.services.storage import ProgressCallback
+    from pipeline.executor import Executor
 
 Name = Annotated[str, typer.Argument(help="Sequence name.")]
 T = TypeVar("T")
@@ -33,18 +30,20 @@ T = TypeVar("T")
 
 @contextmanager
 def _session() -> Iterator[tuple[Runtime, Session]]:
+    from app.db.engine import session_scope
+
     runtime = open_runtime()
     try:
-        with session_scope(runtime.engine) as session:
+        with domain_errors(), session_scope(runtime.engine) as session:
             yield runtime, session
-    except DomainError as exc:
-        fail(exc.detail)
     finally:
         runtime.close()
 
 
 @contextmanager
 def _bar(desc: str) -> Iterator[ProgressCallback]:
+    from tqdm import tqdm
+
     bar = tqdm(total=0, unit="frame", desc=desc, disable=None)
 
     def progress(done: int, total: int) -> None:
@@ -62,6 +61,8 @@ def _bar(desc: str) -> Iterator[ProgressCallback]:
 def _stage(desc: str) -> Iterator[tuple[Runtime, Session, Executor, ProgressCallback]]:
     """A stage run from the command line: runtime, session, the settings' executor (closed
     afterwards) and a progress bar labelled ``desc``."""
+    from app.jobs.executors import make_executor
+
     with _session() as (runtime, session), _bar(desc) as progress:
         executor = make_executor(runtime.settings)
         try:
@@ -75,6 +76,8 @@ def _run_on_sequence(
 ) -> tuple[Sequence, T]:
     """Run ``service`` (a stage service taking ``session, data_dir, sequence_id, params,
     actor_id, executor, on_progress``) on the sequence called ``name`` within :func:`_stage`."""
+    from app.services import sequences as sequence_service
+
     with _stage(desc) as (runtime, session, executor, progress):
         sequence = sequence_service.get_sequence_by_name(session, name=name)
         result = service(
@@ -89,18 +92,15 @@ def _run_on_sequence(
     return sequence, result
 
 
-_FUSE_DEFAULTS = mapping_service.FuseParams()
-
-
 def fuse(
     name: Name,
-    voxel_m: Annotated[float, typer.Option(help="Voxel edge, metres.")] = _FUSE_DEFAULTS.voxel_m,
+    voxel_m: Annotated[float, typer.Option(help="Voxel edge, metres.")] = opt.FUSE_VOXEL_M,
     max_range_m: Annotated[
         float, typer.Option(help="Horizontal range limit per frame, m.")
-    ] = _FUSE_DEFAULTS.max_range_m,
+    ] = opt.FUSE_MAX_RANGE_M,
     min_observations: Annotated[
         int, typer.Option(help="Drop voxels seen fewer times.")
-    ] = _FUSE_DEFAULTS.min_observations,
+    ] = opt.FUSE_MIN_OBSERVATIONS,
     provided: Annotated[
         bool, typer.Option("--provided", help="Use the recording's map.ply instead of fusing.")
     ] = False,
@@ -118,50 +118,58 @@ def fuse(
             help="With --refine-poses: fraction of each ICP correction applied, (0, 1]; "
             "0.3 averages the registration noise of several frames."
         ),
-    ] = _FUSE_DEFAULTS.refine.correction_gain,
+    ] = opt.REFINE_CORRECTION_GAIN,
 ) -> None:
     """Build the global map of a sequence from its posed frames."""
-    try:
-        params = mapping_service.FuseParams(
-            voxel_m=voxel_m,
-            max_range_m=max_range_m,
-            min_observations=min_observations,
-            use_provided_map=provided,
-            refine_poses=refine_poses,
-            refine=mapping_service.RefineParams(correction_gain=refine_gain),
-        )
-    except ValueError as exc:
-        fail(str(exc), code=2)
-    _, sequence = _run_on_sequence(f"fuse {name}", name, mapping_service.fuse_sequence, params)
+    from app.services import mapping as mapping_service
+
+    flags = {"use_provided_map": "--provided", "correction_gain": "--refine-gain"}
+    refine = build_params(mapping_service.RefineParams, flags, correction_gain=refine_gain)
+    fuse_params = build_params(
+        mapping_service.FuseParams,
+        flags,
+        voxel_m=voxel_m,
+        max_range_m=max_range_m,
+        min_observations=min_observations,
+        use_provided_map=provided,
+        refine_poses=refine_poses,
+        refine=refine,
+    )
+    _, sequence = _run_on_sequence(f"fuse {name}", name, mapping_service.fuse_sequence, fuse_params)
     typer.echo(f"map of {name}: {sequence.map_point_count} points")
 
 
 def cluster(
     name: Name,
     ground: Annotated[
-        str, typer.Option(help="ransac (one plane, the paper) or terrain.")
-    ] = "ransac",
-    eps_m: Annotated[float, typer.Option(help="DBSCAN radius, metres.")] = 0.1,
-    min_samples: Annotated[int, typer.Option(help="DBSCAN core threshold.")] = 10,
-    min_cluster_points: Annotated[int, typer.Option(help="Proposed-tree threshold.")] = 2000,
+        opt.Ground, typer.Option(help="ransac (one plane, the paper) or terrain.")
+    ] = opt.CLUSTER_GROUND,
+    eps_m: Annotated[float, typer.Option(help="DBSCAN radius, metres.")] = opt.CLUSTER_EPS_M,
+    min_samples: Annotated[
+        int, typer.Option(help="DBSCAN core threshold.")
+    ] = opt.CLUSTER_MIN_SAMPLES,
+    min_cluster_points: Annotated[
+        int, typer.Option(help="Proposed-tree threshold.")
+    ] = opt.CLUSTER_MIN_CLUSTER_POINTS,
 ) -> None:
     """Remove the ground and cluster the map into a new run (review work carries over)."""
-    try:
-        params = clustering_service.ClusterParams(
-            ground=ground,
-            eps_m=eps_m,
-            min_samples=min_samples,
-            min_cluster_points=min_cluster_points,
-        )
-    except ValueError as exc:
-        fail(str(exc), code=2)
+    from app.services import clustering as clustering_service
+    from app.services import sequences as sequence_service
+
+    cluster_params = build_params(
+        clustering_service.ClusterParams,
+        ground=ground.value,
+        eps_m=eps_m,
+        min_samples=min_samples,
+        min_cluster_points=min_cluster_points,
+    )
     with _session() as (runtime, session):
         sequence = sequence_service.get_sequence_by_name(session, name=name)
         run = clustering_service.cluster_sequence(
             session,
             data_dir=runtime.settings.data_dir,
             sequence_id=sequence.id or 0,
-            params=params,
+            params=cluster_params,
             actor_id=None,
         )
         clusters = clustering_service.list_clusters(session, cluster_set_id=run.id or 0)
@@ -181,6 +189,10 @@ def review(
     """Unattended review for scripts (the interactive review is in the browser)."""
     if not accept_proposed:
         fail("nothing to do: pass --accept-proposed", code=2)
+    from app.services import clustering as clustering_service
+    from app.services import review as review_service
+    from app.services import sequences as sequence_service
+
     with _session() as (_runtime, session):
         sequence = sequence_service.get_sequence_by_name(session, name=name)
         run = clustering_service.latest_cluster_set(session, sequence_id=sequence.id or 0)
@@ -192,10 +204,12 @@ def review(
 
 def labels(
     name: Name,
-    max_range_m: Annotated[float, typer.Option(help="Horizontal range limit, metres.")] = 15.0,
+    max_range_m: Annotated[
+        float, typer.Option(help="Horizontal range limit, metres.")
+    ] = opt.LABELS_MAX_RANGE_M,
     min_points_inside: Annotated[
         int, typer.Option(help="Frame points a box must contain (0 turns the check off).")
-    ] = 1,
+    ] = opt.LABELS_MIN_POINTS_INSIDE,
     require_review: Annotated[
         bool, typer.Option("--require-review", help="Refuse unless the review is complete.")
     ] = False,
@@ -208,7 +222,11 @@ def labels(
     ] = False,
 ) -> None:
     """Per-frame labels from the accepted clusters of the latest run."""
-    params = labeling_service.LabelParams(
+    from app.services import labeling as labeling_service
+
+    label_params = build_params(
+        labeling_service.LabelParams,
+        {"require_review_complete": "--require-review"},
         max_range_m=max_range_m,
         min_points_inside=min_points_inside,
         require_review_complete=require_review,
@@ -221,10 +239,10 @@ def labels(
                 session, sparsify=sparse_params, **kwargs
             )
 
-        _, (label_set, total) = _run_on_sequence(f"labels {name}", name, both, params)
+        _, (label_set, total) = _run_on_sequence(f"labels {name}", name, both, label_params)
     else:
         _, label_set = _run_on_sequence(
-            f"labels {name}", name, labeling_service.generate_labels, params
+            f"labels {name}", name, labeling_service.generate_labels, label_params
         )
     typer.echo(
         f"labels of {name}: {label_set.box_count} boxes in {label_set.labeled_frame_count} of "
@@ -236,13 +254,22 @@ def labels(
 
 def sparsify(
     name: Name,
-    lines: Annotated[int, typer.Option(help="Scan lines.")] = 128,
-    azimuth_bins: Annotated[int, typer.Option(help="Azimuth cells over the view.")] = 512,
+    lines: Annotated[int, typer.Option(help="Scan lines.")] = opt.SPARSIFY_LINES,
+    azimuth_bins: Annotated[
+        int, typer.Option(help="Azimuth cells over the view.")
+    ] = opt.SPARSIFY_AZIMUTH_BINS,
 ) -> None:
     """Sparsify every frame to pseudo-lidar scan lines (-35..+35 degrees)."""
-    params = labeling_service.SparsifyParams(n_lines=lines, n_azimuth_bins=azimuth_bins)
+    from app.services import labeling as labeling_service
+
+    sparse_params = build_params(
+        labeling_service.SparsifyParams,
+        {"n_lines": "--lines", "n_azimuth_bins": "--azimuth-bins"},
+        n_lines=lines,
+        n_azimuth_bins=azimuth_bins,
+    )
     sequence, total = _run_on_sequence(
-        f"sparsify {name}", name, labeling_service.sparsify_sequence, params
+        f"sparsify {name}", name, labeling_service.sparsify_sequence, sparse_params
     )
     typer.echo(f"sparsified {name}: {total} points in {sequence.frame_count} frames")
 
@@ -266,21 +293,27 @@ def export(
     all_train: Annotated[bool, typer.Option("--all-train", help="No validation split.")] = False,
 ) -> None:
     """Export sequences as a KITTI-style training set (split by sequence)."""
-    try:
-        params = export_service.ExportParams(
-            name=dataset_name or out.name,
-            sequences=names,
-            split="all_train" if all_train else "by_sequence",
-            val_sequences=val or [],
-            out_dir=str(out),
-        )
-    except ValueError as exc:
-        fail(str(exc), code=2)
+    from app.services import exports as export_service
+
+    export_params = build_params(
+        export_service.ExportParams,
+        {
+            "name": "--dataset-name",
+            "sequences": "NAMES",
+            "val_sequences": "--val",
+            "out_dir": "--out",
+        },
+        name=dataset_name or out.name,
+        sequences=names,
+        split="all_train" if all_train else "by_sequence",
+        val_sequences=val or [],
+        out_dir=str(out),
+    )
     with _stage("export") as (runtime, session, executor, progress):
         dataset = export_service.export_dataset(
             session,
             data_dir=runtime.settings.data_dir,
-            params=params,
+            params=export_params,
             actor_id=None,
             executor=executor,
             on_progress=progress,
@@ -294,11 +327,17 @@ def export(
 
 def baseline(
     name: Name,
-    min_cluster_points: Annotated[int, typer.Option(help="Smallest reported cluster.")] = 2000,
+    min_cluster_points: Annotated[
+        int, typer.Option(help="Smallest reported cluster.")
+    ] = opt.BASELINE_MIN_CLUSTER_POINTS,
 ) -> None:
     """Run the paper's single-frame DBSCAN baseline over every frame."""
-    params = detection_service.BaselineParams(min_cluster_points=min_cluster_points)
+    from app.services import detection as detection_service
+
+    baseline_params = build_params(
+        detection_service.BaselineParams, min_cluster_points=min_cluster_points
+    )
     sequence, count = _run_on_sequence(
-        f"baseline {name}", name, detection_service.run_baseline, params
+        f"baseline {name}", name, detection_service.run_baseline, baseline_params
     )
     typer.echo(f"baseline on {name}: {count} detections in {sequence.frame_count} frames")

@@ -9,10 +9,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from tqdm import tqdm
 
 from app.cli.common import fail
-from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence
 
 
 class Layout(StrEnum):
@@ -50,9 +48,17 @@ def simulate(
         bool, typer.Option("--drift/--no-drift", help="Write drifted pose estimates in poses.txt.")
     ] = True,
     workers: Annotated[int, typer.Option(min=0, help="Render processes; 0 = all cores.")] = 0,
-    overwrite: Annotated[bool, typer.Option(help="Replace an existing non-empty folder.")] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing non-empty folder.")
+    ] = False,
 ) -> None:
     """Simulate a handheld ZED 2 walk through a procedural forest plot, with ground truth."""
+    from tqdm import tqdm
+
+    from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence
+
+    if not overwrite and out_dir.is_dir() and any(out_dir.iterdir()):
+        fail(f"{out_dir} is not empty: pass --overwrite to replace it", code=2)
     try:
         camera = CameraIntrinsics()
         if (width, height) != (camera.width_px, camera.height_px):
@@ -68,7 +74,7 @@ def simulate(
         if not drift:
             config = replace(config, drift=None)
     except ValueError as exc:
-        fail(str(exc), code=2)
+        fail(exc, code=2)
     bar = tqdm(total=0, unit="frame", desc="simulate", disable=None)
 
     def progress(done: int, total: int) -> None:

@@ -7,17 +7,17 @@ from typing import Annotated
 
 import typer
 
-from app.cli.common import fail, open_runtime
-from app.db.engine import session_scope
-from app.models import Role, UserCreate, UserUpdate
-from app.services import users as user_service
-from app.services.errors import DomainError
-from app.services.passwords import MIN_PASSWORD_LENGTH, generate_password
+from app.cli.common import domain_errors, fail, open_runtime, table
+from app.cli.options import RoleName
 
 app = typer.Typer(help="User accounts.", no_args_is_help=True)
 
+USER_HEADERS = ["ID", "USERNAME", "ROLE", "ACTIVE"]
+
 
 def _read_password(password_stdin: bool) -> tuple[str, bool]:
+    from app.services.passwords import MIN_PASSWORD_LENGTH, generate_password
+
     if not password_stdin:
         return generate_password(), True
     password = sys.stdin.readline().rstrip("\r\n")
@@ -29,22 +29,25 @@ def _read_password(password_stdin: bool) -> tuple[str, bool]:
 @app.command("add")
 def add(
     username: Annotated[str, typer.Argument(help="Login name.")],
-    role: Annotated[Role, typer.Option(help="admin, lead, annotator or viewer.")] = Role.annotator,
+    role: Annotated[RoleName, typer.Option(help="The user's role.")] = RoleName.annotator,
     password_stdin: Annotated[
         bool, typer.Option("--password-stdin", help="Read the password from the first stdin line.")
     ] = False,
 ) -> None:
     """Create a user. Without --password-stdin a password is generated and printed once."""
+    from app.db.engine import session_scope
+    from app.models import Role, UserCreate
+    from app.services import users as user_service
+
     password, generated = _read_password(password_stdin)
     runtime = open_runtime()
     try:
-        with session_scope(runtime.engine) as session:
-            data = UserCreate(username=username, role=role, password=password)
+        with domain_errors(), session_scope(runtime.engine) as session:
+            try:
+                data = UserCreate(username=username, role=Role(role.value), password=password)
+            except ValueError as exc:
+                fail(exc, flags={"username": "USERNAME", "password": "the password"})
             user = user_service.create_user(session, data=data)
-    except DomainError as exc:
-        fail(exc.detail)
-    except ValueError as exc:
-        fail(str(exc))
     finally:
         runtime.close()
     typer.echo(f"created user {user.username} (role {user.role}, id {user.id})")
@@ -55,17 +58,27 @@ def add(
 @app.command("passwd")
 def passwd(
     username: Annotated[str, typer.Argument(help="Login name.")],
-    password_stdin: Annotated[bool, typer.Option("--password-stdin")] = False,
+    password_stdin: Annotated[
+        bool, typer.Option("--password-stdin", help="Read the password from the first stdin line.")
+    ] = False,
 ) -> None:
     """Set a user's password (generated and printed unless --password-stdin)."""
+    from app.db.engine import session_scope
+    from app.models import UserUpdate
+    from app.services import users as user_service
+
     password, generated = _read_password(password_stdin)
     runtime = open_runtime()
     try:
-        with session_scope(runtime.engine) as session:
+        with domain_errors(), session_scope(runtime.engine) as session:
             user = user_service.get_user_by_name(session, username=username)
             if user is None or user.id is None:
                 fail(f"no user named {username!r}")
-            user_service.update_user(session, user_id=user.id, data=UserUpdate(password=password))
+            try:
+                data = UserUpdate(password=password)
+            except ValueError as exc:
+                fail(exc, flags={"password": "the password"})
+            user_service.update_user(session, user_id=user.id, data=data)
     finally:
         runtime.close()
     typer.echo(f"password of {username} changed")
@@ -75,12 +88,20 @@ def passwd(
 
 @app.command("list")
 def list_users() -> None:
-    """List users."""
+    """List users as a table."""
+    from app.db.engine import session_scope
+    from app.services import users as user_service
+
     runtime = open_runtime()
     try:
         with session_scope(runtime.engine) as session:
-            for user in user_service.list_users(session):
-                state = "" if user.is_active else "  (inactive)"
-                typer.echo(f"{user.id:>4}  {user.username:<24} {user.role}{state}")
+            rows: list[list[object]] = [
+                [user.id, user.username, user.role, "yes" if user.is_active else "no"]
+                for user in user_service.list_users(session)
+            ]
     finally:
         runtime.close()
+    if not rows:
+        typer.echo("no users")
+        return
+    typer.echo(table(USER_HEADERS, rows, right={0}))
