@@ -4,6 +4,9 @@ Every function works on a batch of clouds of equal size and is made of tensor op
 whole batch: no Python loop runs over points. :func:`farthest_point_sample` loops over its
 ``n_samples`` iterations, which is inherent to the greedy algorithm (each pick depends on the
 previous one); each iteration is a handful of tensor operations over all ``B x N`` points.
+:func:`ball_query` and :func:`three_nn` search only the points near each query (a sort by
+(cloud, x column, y) and binary searches, :func:`_radius_search`); their Python loops run over a
+few blocks of queries and radius doublings.
 
 Squared distances are always formed as ``dx * dx + dy * dy + dz * dz`` in the input's dtype, so
 that a reference written the same way (:mod:`pipeline.detectors.pointrcnn.naive_ops`) gives
