@@ -6,9 +6,6 @@ from typing import Annotated
 
 import typer
 
-from app.services.storage import sweep_orphans
-from app.settings import get_settings
-
 app = typer.Typer(help="Stored data housekeeping.", no_args_is_help=True)
 
 
@@ -24,6 +21,9 @@ def gc(
     ] = None,
 ) -> None:
     """Remove sequences/.incoming-*, sequences/.orphan-* and exports/.*.tmp-* left behind."""
+    from app.services.storage import sweep_orphans  # imported here: --help stays light
+    from app.settings import get_settings
+
     settings = get_settings()
     removed = sweep_orphans(
         sequences_dir=settings.sequences_dir,
