@@ -14,7 +14,9 @@ from app.models import ClusterStatus, Role
 from app.runtime import Runtime
 from app.services import clustering, exports, labeling, mapping, review
 from app.services.errors import Conflict, InvalidInput, PermissionDenied
+from app.services.storage import sequence_store
 from pipeline.io.kitti import read_label_file, read_velodyne
+from pipeline.io.layout import label_set_key
 from tests.conftest import bearer
 from tests.support.pipeline import clustered, simulated_sequence
 
@@ -36,6 +38,9 @@ def test_cluster_review_labels_sparsify_export(
                 if c.status == ClusterStatus.proposed]  # fmt: skip
     assert len(proposed) >= 2
     assert all(c.box_dz > 1.0 for c in proposed)
+    # The run records the ground it used and its one-line summary (the job result's too).
+    assert run.params["ground_used"] == "ransac"
+    assert run.params["summary"].startswith(f"{len(proposed)} proposed, ")
     with pytest.raises(InvalidInput, match="no accepted clusters"):
         labeling.generate_labels(
             session, data_dir=data_dir, sequence_id=sequence.id or 0,
@@ -170,6 +175,42 @@ def test_review_actions_versions_and_roles(
                                    action=review.ReviewAction.restore, version=done.version,
                                    actor_id=None, actor_role=Role.annotator)  # fmt: skip
         assert back.status == expected, (run_status, points)
+
+
+def test_boxes_stand_on_the_runs_ground_also_without_a_stored_base(
+    runtime: Runtime, session: Session, tmp_path: Path
+) -> None:
+    data_dir = runtime.settings.data_dir
+    sequence, _ = simulated_sequence(runtime, session, tmp_path)
+    run = clustered(runtime, session, sequence, **SMALL)
+    review.accept_all_proposed(session, cluster_set_id=run.id or 0, actor_id=None)
+    store = sequence_store(data_dir, sequence)
+
+    def bottoms() -> dict[tuple[int, int], float]:
+        label_set = labeling.generate_labels(
+            session, data_dir=data_dir, sequence_id=sequence.id or 0,
+            params=labeling.LabelParams(), actor_id=None,
+        )  # fmt: skip
+        boxes = np.asarray(store.read(label_set_key(label_set.id or 0)))
+        return {(int(r[0]), int(r[1])): float(r[4] - r[7] / 2) for r in boxes}
+
+    before = bottoms()
+    assert before
+    # A cluster without a stored base (as a re-created drawing has): its ground is rebuilt from
+    # the run's ground points; the plane refitted to them is the run's plane.
+    cluster = next(c for c in clustering.list_clusters(session, cluster_set_id=run.id or 0)
+                   if c.status == ClusterStatus.accepted)  # fmt: skip
+    base = cluster.base_z_m
+    assert base is not None
+    cluster.base_z_m = None
+    session.add(cluster)
+    session.commit()
+    after = bottoms()
+    assert after.keys() == before.keys()
+    mine = [k for k in before if k[1] == cluster.id]
+    assert mine
+    for k in before:
+        assert after[k] == pytest.approx(before[k], abs=0.02 if k in mine else 0.0), k
 
 
 def test_reclustering_carries_review_over(
