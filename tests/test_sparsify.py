@@ -11,6 +11,7 @@ import pytest
 
 from pipeline import sparsify as sparsify_module
 from pipeline.sparsify import SparsifyConfig, sparsify, sparsify_indices
+from pipeline.sparsify.kernels import BAND, OUT
 
 
 def direction(elevation_deg: float, azimuth_deg: float, rng: float = 1.0) -> list[float]:
@@ -278,7 +279,7 @@ def test_fast_path_is_identical_to_the_general_path(
 
 
 def test_random_cases_exercise_ties_and_cell_edges() -> None:
-    ties = band = pairs = 0
+    ties = band = shared = 0
     for seed in range(40):
         pts, camera, config = random_case(seed)
         kept = general_only(pts, camera, config)
@@ -288,8 +289,9 @@ def test_random_cases_exercise_ties_and_cell_edges() -> None:
             h, w, camera["fx_px"], camera["fy_px"], camera["cx_px"], camera["cy_px"], config, w
         )
         band += len(grid.band)
-        pairs += int(np.count_nonzero(grid.entries > grid.pair_offset - 1))
-    assert pairs > 1000  # row neighbours of one cell, reduced per frame to their smaller key
+        cells = grid.cell[grid.cell >= 0]
+        shared += len(cells) - len(np.unique(cells))
+    assert shared > 1000  # pixels whose cell holds earlier pixels: the nearest must be chosen
     assert ties > 50  # the mirrored clouds tie a lot
     assert band > 100  # rays on or near cell edges, binned from their points
 
@@ -393,34 +395,36 @@ def test_fast_path_cells_with_more_than_255_slots(monkeypatch: pytest.MonkeyPatc
     pts = camera_cloud(depth, 40.0, 40.0, 39.5, 29.5)
     config = SparsifyConfig(n_lines=1, n_azimuth_bins=1)
     grid = sparsify_module._ray_grid(60, 80, 40.0, 40.0, 39.5, 29.5, config, 80)
-    assert max(len(table.countdown) for table in grid.tables) > 255
+    assert np.count_nonzero(grid.cell == 0) > 255
     expected = general_only(pts, camera, config)
     forbid(monkeypatch, "_select_general")
     np.testing.assert_array_equal(sparsify_indices(pts, config=config, **camera), expected)
 
 
 @pytest.mark.parametrize("seed", range(0, 40, 3))
-def test_cell_entries_cover_each_cell_by_row_pairs_in_pixel_order(seed: int) -> None:
+def test_cell_table_holds_the_cell_of_every_ray_away_from_the_edges(seed: int) -> None:
     pts, camera, config = random_case(seed)
     h, w = pts.shape[:2]
-    grid = sparsify_module._ray_grid(
-        h, w, camera["fx_px"], camera["fy_px"], camera["cx_px"], camera["cy_px"], config, w
-    )
-    n, mask = grid.n_pixels, grid.pair_offset - 1
-    owner = np.full(n, -1)
-    for table in grid.tables:
-        for i in range(table.entries.shape[1]):
-            cell = grid.cells[table.start + i]
-            entries = table.entries[:, i][table.entries[:, i] != n]  # the sentinel pads
-            first = entries & mask
-            assert np.all(np.diff(first) > 0)  # sorted by first pixel, no repeats
-            pair = entries > mask
-            assert np.all(first[pair] % w != w - 1)  # a pair never leaves its image row
-            pixels = np.concatenate([first, first[pair] + 1])
-            assert np.all((owner[pixels] == -1) | (owner[pixels] == cell))
-            owner[pixels] = cell
-    assert not np.any(owner[grid.band] >= 0)  # band pixels are binned per frame
-    assert np.count_nonzero(owner >= 0) + len(grid.band) <= n
+    fx, fy, cx, cy = camera["fx_px"], camera["fy_px"], camera["cx_px"], camera["cy_px"]
+    grid = sparsify_module._ray_grid(h, w, fx, fy, cx, cy, config, w)
+    assert grid.cell.shape == (h * w,) and grid.cell.dtype == np.int32
+    # Every ray, and the rays half a band width to either side, from the formulas of the docs.
+    a = (cx - np.arange(w)) / fx
+    b = (cy - np.arange(h)) / fy
+    elevation = np.arctan2(b[:, None], np.hypot(1.0, a)[None, :]).ravel()
+    azimuth = np.broadcast_to(np.arctan2(a, 1.0), (h, w)).ravel()
+    el_bins = sparsify_module._elevation_bins(config)
+    az_bins = sparsify_module._azimuth_setup(azimuth, config, fx, w)
+    sure = grid.cell >= 0
+    for shift in (-sparsify_module.RAY_TOLERANCE_RAD, 0.0, sparsify_module.RAY_TOLERANCE_RAD):
+        for d_el, d_az in ((shift, 0.0), (0.0, shift)):
+            in_el, line = sparsify_module._bin(elevation + d_el, *el_bins)
+            in_az, column = sparsify_module._bin(azimuth + d_az, *az_bins)
+            cell = line * az_bins[2] + column
+            assert np.all(in_el[sure] & in_az[sure])
+            np.testing.assert_array_equal(grid.cell[sure], cell[sure])
+            assert not np.any((in_el & in_az)[grid.cell == OUT])
+    np.testing.assert_array_equal(grid.band, np.flatnonzero(grid.cell == BAND))
 
 
 def test_fast_path_on_a_720p_frame_with_ties_nan_and_origin(

@@ -16,10 +16,10 @@ Fast path. A stereo cloud is organized, ``(H, W, 3)``, and back-projected throug
 so every point lies on its pixel's ray ``(1, (cx - u) / fx, (cy - v) / fy)``: its elevation and
 azimuth depend on the pixel, not on the depth. Given the full intrinsics (``fx_px``, ``fy_px``,
 ``cx_px``, ``cy_px``) and a float32 organized cloud, the cell of every pixel is worked out once per
-(image size, intrinsics, config) and cached, as padded tables of the entries of each cell: its
-pixels, mostly in pairs of row neighbours; a frame then costs its squared ranges, the smaller one
-of every two row neighbours, one gather of them through the tables and column-wise minima (the
-first pixel with the least range of a pair is found afterwards, for the winners only).
+(image size, intrinsics, config) and cached as a per-pixel table (int32, 3.7 MB at 720p); a frame
+then costs one compiled pass over its pixels (:mod:`pipeline.sparsify.kernels`): each pixel's
+squared range, its validity and the running nearest pixel of its cell (ties to the lower index,
+the pixels being visited in order).
 Pixels whose ray lies within ``2 * RAY_TOLERANCE_RAD`` of a cell edge (0.4 % of a ZED 2 720p
 frame) are binned from their point every frame, like the general path does; every other point
 within :data:`RAY_TOLERANCE_RAD` of its ray lands in its ray's cell either way. So the output is
@@ -54,6 +54,7 @@ from pipeline.sparsify.cells import (
     _squared_range,
     _squared_range_limit,
 )
+from pipeline.sparsify.kernels import gather_points, grey_from_uint8
 from pipeline.sparsify.rays import RAY_TOLERANCE_RAD, _on_rays, _ray_grid, _select_on_rays
 
 __all__ = [
@@ -64,6 +65,9 @@ __all__ = [
     "sparsify",
     "sparsify_indices",
 ]
+
+# Native-order float dtypes the compiled row gather takes (others go through np.take).
+_COMPILED_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def sparsify_indices(
@@ -100,7 +104,7 @@ def _select(
         fx_px, image_width_px, int(pts.shape[1]) if organized else None, cx_px, cy_px, fy_px
     )
     flat = pts.reshape(-1, 3)
-    # The fast path packs a pixel index into 32 bits; it needs native float32.
+    # The fast path needs native float32 (its compiled kernel reads float32 coordinates).
     if (
         organized
         and camera.intrinsics is not None
@@ -193,18 +197,22 @@ def sparsify(
     """
     pts = _as_points(points)
     kept = _select(pts, config, fx_px, image_width_px, cx_px, cy_px, fy_px)
-    out = np.zeros((len(kept), 4), dtype=np.float32)
-    out[:, :3] = np.take(pts.reshape(-1, 3), kept, axis=0)
+    flat = pts.reshape(-1, 3)
+    if flat.dtype in _COMPILED_FLOATS:
+        out = np.empty((len(kept), 4), dtype=np.float32)
+        gather_points(flat, kept, out)
+    else:
+        out = np.zeros((len(kept), 4), dtype=np.float32)
+        out[:, :3] = np.take(flat, kept, axis=0)
     if colors is not None:
         rgb = np.asarray(colors)
         if rgb.shape[:-1] != pts.shape[:-1] or rgb.shape[-1:] != (3,):
             raise ValueError(f"colors shape {rgb.shape} must match points shape {pts.shape}")
-        picked = np.take(rgb.reshape(-1, 3), kept, axis=0)
-        if picked.dtype == np.uint8:  # the exact integer sum: the same float64 mean, faster
-            grey = picked.sum(axis=1, dtype=np.uint16).astype(np.float64) / 3.0 / 255.0
+        if rgb.dtype == np.uint8:  # the exact integer sum: the same float64 mean, faster
+            grey_from_uint8(rgb.reshape(-1, 3), kept, out)
         else:
-            grey = picked.astype(np.float64).mean(axis=1) / 255.0
-        out[:, 3] = grey.astype(np.float32)
+            picked = np.take(rgb.reshape(-1, 3), kept, axis=0)
+            out[:, 3] = (picked.astype(np.float64).mean(axis=1) / 255.0).astype(np.float32)
     return out
 
 
