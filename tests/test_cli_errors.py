@@ -215,3 +215,15 @@ def test_jobs_list_is_a_table_with_headers(cli: Cli, tmp_path: Path) -> None:
 
 def test_table_of_no_rows_is_the_header() -> None:
     assert table(["A", "LONGER"], []) == "A  LONGER\n-  ------"
+
+
+def test_a_bad_setting_outside_open_runtime_is_one_sentence(
+    cli: Cli, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("ARBORIST_ORPHAN_GRACE_S", "soon")
+    code, _, err = cli("storage", "gc")
+    assert code == 2
+    assert err == (
+        "error: ARBORIST_ORPHAN_GRACE_S should be a valid number, unable to parse string as a "
+        "number (got 'soon')\n"
+    )

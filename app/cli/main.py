@@ -26,7 +26,14 @@ from app.cli import (
     storage_cmd,
     user_cmd,
 )
-from app.cli.common import error_sentence, fail, open_runtime, plain, should_sentence
+from app.cli.common import (
+    env_name,
+    error_sentence,
+    fail,
+    open_runtime,
+    plain,
+    should_sentence,
+)
 
 app = typer.Typer(
     name="arborist",
@@ -189,7 +196,9 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as exc:
         if type(exc).__name__ != "ValidationError":
             raise
-        typer.secho(f"error: {error_sentence(exc)}", fg=typer.colors.RED, err=True)
+        settings = getattr(exc, "title", "") == "Settings"  # from the environment
+        sentence = error_sentence(exc, env_name if settings else None)
+        typer.secho(f"error: {sentence}", fg=typer.colors.RED, err=True)
         sys.exit(2)
     sys.exit(code if isinstance(code, int) else 0)
 
