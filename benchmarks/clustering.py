@@ -26,7 +26,10 @@ Correctness per map: ``ari_core``, the adjusted Rand index of our labels against
 exact DBSCAN on the same points over the points core for both (required >= 0.999), with
 ``core_mask_equal`` and ``noise_mask_equal``; the package's agreement (it is not quite exact: it
 calls a few points non-core that have ``min_samples`` neighbours). Memory: the peak RSS each
-DBSCAN adds in a fresh child process over the loaded points, and our documented bound. Once per
+DBSCAN adds, in a child process of its own, on its second full run (allocator retention included),
+and the bound of our live arrays (:func:`pipeline.cluster.dbscan.dbscan_memory_bytes`). The
+package is timed in a fresh child process per round after a warm-up on 1,000 points (its thread
+pool started), ours in the benchmark's process (compiled kernels loaded). Once per
 run, numba's compile time: the first call with an empty cache (cold) and with the cache written
 (warm: what every CLI call pays).
 
@@ -167,28 +170,33 @@ def _peak_rss_bytes() -> int:
     raise RuntimeError("no VmHWM in /proc/self/status")
 
 
-def child_dbscan(path: str, which: str) -> dict[str, Any]:
-    """In a fresh process: one DBSCAN (``ours`` or ``pkg``) of the points at ``path``; seconds,
-    labels, core mask and the peak RSS it added over the loaded points (bytes)."""
+def child_dbscan(path: str, which: str, memory: bool = False) -> dict[str, Any]:
+    """In a fresh process: one DBSCAN (``ours`` or ``pkg``) of the points at ``path`` after a
+    warm-up on 1,000 of them (our compiled kernels loaded, the package's thread pool started);
+    seconds, labels and core mask. With ``memory``, a first full run before the measured one, and
+    the peak RSS the measured run added (bytes): the steady state of a process that clusters maps,
+    allocator retention included."""
     import psutil
 
     above = np.load(path)
     if which == "pkg":
         from dbscan import DBSCAN as pkg_dbscan  # noqa: N811
 
-        def run() -> tuple[Any, Any]:
-            return pkg_dbscan(above, eps=EPS_M, min_samples=MIN_SAMPLES)
+        def run(points: FloatArray) -> tuple[Any, Any]:
+            return pkg_dbscan(points, eps=EPS_M, min_samples=MIN_SAMPLES)
     else:
-        dbscan(above[:1000], eps_m=EPS_M, min_samples=MIN_SAMPLES)  # the compiled kernels
 
-        def run() -> tuple[Any, Any]:
-            result = dbscan(above, eps_m=EPS_M, min_samples=MIN_SAMPLES)
+        def run(points: FloatArray) -> tuple[Any, Any]:
+            result = dbscan(points, eps_m=EPS_M, min_samples=MIN_SAMPLES)
             return result.labels, result.core
 
+    run(above[:1000])
+    if memory:
+        run(above)
     _peak_rss_reset()
     before = psutil.Process().memory_info().rss
     t0 = time.perf_counter()
-    labels, core = run()
+    labels, core = run(above)
     seconds = time.perf_counter() - t0
     return {
         "seconds": seconds,
@@ -198,9 +206,9 @@ def child_dbscan(path: str, which: str) -> dict[str, Any]:
     }
 
 
-def in_child(path: Path, which: str) -> dict[str, Any]:
+def in_child(path: Path, which: str, memory: bool = False) -> dict[str, Any]:
     with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as ex:
-        return ex.submit(child_dbscan, str(path), which).result()
+        return ex.submit(child_dbscan, str(path), which, memory).result()
 
 
 def sklearn_dbscan(above: FloatArray) -> tuple[Any, Any]:
@@ -277,7 +285,8 @@ def bench_map(name: str, cloud: npt.NDArray[np.float32], repeats: int) -> dict[s
                 else:
                     pkg_runs.append(in_child(above_path, "pkg"))
             load.append(round(os.getloadavg()[0], 2))
-        memory = in_child(above_path, "ours")
+        memory = in_child(above_path, "ours", memory=True)
+        pkg_memory = in_child(above_path, "pkg", memory=True)
     finally:
         with contextlib.suppress(OSError):
             above_path.unlink()
@@ -331,8 +340,8 @@ def bench_map(name: str, cloud: npt.NDArray[np.float32], repeats: int) -> dict[s
         ),
         dbscan_pkg_core_flags_differing=int(np.count_nonzero(core != pkg["core"])),
         ours_dbscan_peak_extra_mib=round(memory["extra_bytes"] / 2**20, 1),
-        dbscan_pkg_peak_extra_mib=round(pkg["extra_bytes"] / 2**20, 1),
-        ours_dbscan_memory_bound_mib=round(
+        dbscan_pkg_peak_extra_mib=round(pkg_memory["extra_bytes"] / 2**20, 1),
+        ours_dbscan_live_arrays_bound_mib=round(
             dbscan_memory_bytes(len(above), n_cells, MIN_SAMPLES) / 2**20, 1
         ),
         grid_cells=n_cells,

@@ -171,7 +171,8 @@ def _parts(grid: Grid) -> npt.NDArray[np.int64]:
 
 
 def dbscan_memory_bytes(n_points: int, n_cells: int, min_samples: int) -> int:
-    """Working memory of :func:`dbscan` beside its float64 input, at most, in bytes.
+    """Working memory of :func:`dbscan` beside its float64 input, at most, in bytes: its live
+    arrays (the allocator may keep freed pages besides).
 
     Per point: the sorted copy (24), the input order (8), the core flags (2), the cluster of
     each sorted point (8), the labels (4) and, for a point of a sparse cell, its kept neighbours
