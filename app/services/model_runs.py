@@ -144,6 +144,9 @@ def launch_training(
 ) -> tuple[ModelRun, Job]:
     """Check the spec, queue a ``model.train`` job and register the run (queued). Commits."""
     check_spec(session, data_dir=data_dir, spec=spec, export_roots=export_roots)
+    # The run is flushed before the job is committed (enqueue commits both), so that a worker
+    # claiming the job at once finds it (queued, no job yet: see _run_for) instead of racing it.
+    run = _new_run(session, data_dir, spec, export_roots, actor_id=actor_id, job_id=None)
     job = job_service.enqueue(
         session,
         kind="model.train",
@@ -151,9 +154,12 @@ def launch_training(
         actor_id=actor_id,
         actor_role=actor_role,
     )
-    run = _new_run(session, data_dir, spec, export_roots, actor_id=actor_id, job_id=job.id)
-    session.commit()
     session.refresh(run)
+    if run.job_id is None:
+        run.job_id = job.id
+        session.add(run)
+        session.commit()
+        session.refresh(run)
     return run, job
 
 
@@ -203,6 +209,8 @@ def _run_for(
         return _new_run(session, data_dir, spec, export_roots, actor_id=actor_id, job_id=job_id)
     if run.status == ModelRunStatus.ready:
         raise Conflict(f"model {spec.name!r} is already trained")
+    if run.status == ModelRunStatus.queued and run.job_id is None and job_id is not None:
+        run.job_id = job_id  # launched by launch_training, claimed before it noted the job
     if run.job_id != job_id or run.kind != spec.kind:
         raise Conflict(f"a model named {spec.name!r} already exists (another training run)")
     return run
