@@ -280,3 +280,11 @@ def test_overfit_finds_the_trees() -> None:
             dist = [math.hypot(d.x_m - tree.x_m, d.y_m - tree.y_m) for d in found]
             assert dist and min(dist) < 0.4, (tree, found)
         assert len(found) <= len(frame.trees) + 1
+
+
+def test_best_per_cell_keeps_one_box_per_cell() -> None:
+    centres = torch.tensor([[0.01, 0.01], [0.05, 0.02], [0.15, 0.0], [3.0, 3.0], [0.02, 0.09]])
+    scores = torch.tensor([0.5, 0.9, 0.7, 0.6, 0.9])
+    # Cells of 0.1 m: rows 0, 1, 4 share a cell (1 wins the tie with 4: lower index).
+    assert rpn.best_per_cell(centres, scores, 0.1).tolist() == [1, 2, 3]
+    assert rpn.best_per_cell(centres[:0], scores[:0], 0.1).tolist() == []

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from pipeline.detectors.base import TreeDetection
@@ -102,8 +103,8 @@ def bev_nms(
     if trunks.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long, device=trunks.device)
     order = torch.sort(scores, descending=True, stable=True).indices
-    overlaps = (bev_iou(trunks[order], trunks[order], min_side_m) > iou_threshold).cpu()
-    suppressed = torch.zeros(len(order), dtype=torch.bool)
+    overlaps = (bev_iou(trunks[order], trunks[order], min_side_m) > iou_threshold).cpu().numpy()
+    suppressed = np.zeros(len(order), dtype=bool)
     kept: list[int] = []
     limit = len(order) if max_keep is None else max_keep
     for i in range(len(order)):  # over boxes (at most rpn_pre_nms), never over points

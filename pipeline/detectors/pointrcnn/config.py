@@ -49,8 +49,11 @@ class PointRCNNConfig:
         Bin size of the x and y centre bins, metres (``2 * loc_scope_m / loc_bin_m`` bins).
     rpn_score_threshold : float, default=0.3
         Points with a lower foreground probability propose no box.
+    proposal_cell_m : float, default=0.1
+        Of the boxes proposed with centres in one BEV cell of this size, only the best-scoring
+        one is kept before NMS, metres.
     rpn_pre_nms : int, default=512
-        Highest-scoring foreground points whose boxes enter stage 1 NMS.
+        Highest-scoring of those boxes that enter stage 1 NMS.
     rpn_post_nms : int, default=32
         Proposals kept after stage 1 NMS (per frame).
     nms_iou : float, default=0.1
@@ -97,6 +100,7 @@ class PointRCNNConfig:
     loc_scope_m: float = 1.0
     loc_bin_m: float = 0.2
     rpn_score_threshold: float = 0.3
+    proposal_cell_m: float = 0.1
     rpn_pre_nms: int = 512
     rpn_post_nms: int = 32
     nms_iou: float = 0.1
@@ -129,6 +133,7 @@ class PointRCNNConfig:
                 f"rcnn_gt_jitter_per_tree must be an integer >= 0, got {self.rcnn_gt_jitter_per_tree!r}"
             )
         for name in ("max_range_m", "loc_scope_m", "loc_bin_m", "roi_enlarge_m", "nms_min_side_m",
+                     "proposal_cell_m",
                      "rcnn_pos_distance_m", "rcnn_neg_distance_m", "rcnn_reg_distance_m"):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):

@@ -16,8 +16,11 @@ Foreground points are those inside a label's box; points inside the box grown by
 segmentation loss is the sigmoid focal loss (Lin et al. 2017) normalised by the number of
 foreground points.
 
-Proposals: the boxes of the ``rpn_pre_nms`` highest-scoring points with foreground probability
-``>= rpn_score_threshold``, BEV NMS, at most ``rpn_post_nms`` kept per frame.
+Proposals: every point with foreground probability ``>= rpn_score_threshold`` proposes its box;
+of the boxes whose centres fall in one ``proposal_cell_m`` BEV cell only the highest-scoring one
+is kept (hundreds of points of one trunk propose nearly the same box: without this the
+``rpn_pre_nms`` best points could all belong to a few trunks and hide the others); the
+``rpn_pre_nms`` best of those go through BEV NMS, at most ``rpn_post_nms`` are kept per frame.
 
 Shapes: ``B`` frames, ``N`` points, ``C`` backbone channels, ``nb`` = ``config.loc_bins``;
 the regression output has ``4 * nb + 3`` channels laid out as ``[x_bin, x_res, y_bin, y_res]``
@@ -36,6 +39,7 @@ from pipeline.detectors.pointrcnn.config import PointRCNNConfig
 
 __all__ = [
     "RPNHead",
+    "best_per_cell",
     "decode_boxes",
     "encode_targets",
     "focal_loss",
@@ -186,6 +190,24 @@ def regression_loss(
     return {"rpn_bin": bin_loss, "rpn_res": res_loss, "rpn_size": size_loss}
 
 
+def best_per_cell(centres_xy: torch.Tensor, scores: torch.Tensor, cell_m: float) -> torch.Tensor:
+    """Indices of the highest-scoring row per ``cell_m`` BEV cell, by decreasing score.
+
+    ``centres_xy`` (K, 2) metres, ``scores`` (K,). Ties within a cell: the lower index.
+    """
+    if len(scores) == 0:
+        return torch.zeros(0, dtype=torch.long, device=scores.device)
+    cells = torch.floor(centres_xy / cell_m).long()
+    cells = cells - cells.amin(dim=0)
+    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
+    by_score = torch.sort(scores, descending=True, stable=True).indices
+    grouped = by_score[torch.sort(key[by_score], stable=True).indices]  # by cell, then score
+    first = torch.ones(len(grouped), dtype=torch.bool, device=scores.device)
+    first[1:] = key[grouped[1:]] != key[grouped[:-1]]
+    winners = grouped[first]
+    return winners[torch.sort(scores[winners], descending=True, stable=True).indices]
+
+
 @torch.no_grad()
 def proposals(
     xyz: torch.Tensor,
@@ -209,10 +231,10 @@ def proposals(
         candidates = torch.nonzero(prob[b] >= config.rpn_score_threshold).squeeze(1)
         if candidates.numel() == 0:
             continue
-        top = candidates[
-            torch.topk(prob[b, candidates], min(config.rpn_pre_nms, len(candidates))).indices
-        ]
-        boxes = decode_boxes(xyz[b, top], reg[b, top], means, config)
+        boxes = decode_boxes(xyz[b, candidates], reg[b, candidates], means, config)
+        best = best_per_cell(boxes[:, :2], prob[b, candidates], config.proposal_cell_m)
+        best = best[: config.rpn_pre_nms]  # by decreasing score
+        top, boxes = candidates[best], boxes[best]
         keep = bev_nms(boxes, prob[b, top], config.nms_iou,
                        min_side_m=config.nms_min_side_m, max_keep=size)  # fmt: skip
         out[b, : len(keep)] = boxes[keep]
