@@ -41,10 +41,14 @@ def test_baseline_tracker_evaluation_end_to_end(
             path=source, name="sim", actor_id=None,
         )  # fmt: skip
         seq_id = sequence.id or 0
-        detection_service.detect(
+        run = detection_service.detect(
             session, data_dir=data_dir, sequence_id=seq_id, model="baseline",
             baseline=detection_service.BaselineParams(min_cluster_points=300), actor_id=None,
         )  # fmt: skip
+        truth_frames = set(evaluation_service.sequence_truth(
+            session, data_dir=data_dir, sequence=sequence
+        ).frames)  # fmt: skip
+        found = detection_service.read_detections(data_dir=data_dir, sequence=sequence, run=run)
         out = tmp_path / "report"
         evaluation = evaluation_service.evaluate(
             session, data_dir=data_dir, sequence_id=seq_id, models=["baseline"], track=True,
@@ -56,6 +60,9 @@ def test_baseline_tracker_evaluation_end_to_end(
     assert {p.name for p in out.iterdir()} >= FILES
     report = json.loads((out / "report.json").read_text())
     assert report == evaluation.summary
+    # Every processed frame with truth is scored, also those where the baseline found nothing.
+    assert report["frames"] == len(set(run.frames) & truth_frames)
+    assert report["frames"] >= len(set(found) & truth_frames)
     names = [m["name"] for m in report["methods"]]
     assert names == ["baseline", "tracker (baseline)"]
     totals = list(csv.DictReader((out / "totals.csv").read_text().splitlines()))

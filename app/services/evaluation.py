@@ -149,6 +149,7 @@ def evaluate(
     detections: dict[str, dict[int, tuple[TreeDetection, ...]]] = {}
     tracking: dict[str, TrackingResult] = {}
     runs: dict[str, int | None] = {}
+    covered: set[int] | None = None  # frames every run processed (with or without detections)
     for name in models:
         run = detection_service.latest_detection_run(
             session, sequence_id=sequence_id, detector=name
@@ -158,13 +159,18 @@ def evaluate(
         )  # fmt: skip
         runs[name] = run.id
         found = detection_service.read_detections(data_dir=data_dir, sequence=sequence, run=run)
-        detections[name] = {i: d for i, d in found.items() if i in truth.frames}
+        processed = set(run.frames) & set(truth.frames)
+        covered = processed if covered is None else covered & processed
+        # A processed frame with no detection is a frame where this detector missed everything:
+        # it stays in the evaluation (its trees count as missed), with an empty detection list.
+        detections[name] = {i: found.get(i, ()) for i in sorted(processed)}
         if track:
             tracking[f"tracker ({name})"] = tracking_service.tracking_result(
                 data_dir=data_dir, sequence=sequence, run=run,
                 params=tracking_service.TrackerParams(),
             )  # fmt: skip
-    shared = set().union(*(set(d) for d in detections.values()))
+    shared = covered or set()
+    detections = {name: {i: d[i] for i in sorted(shared)} for name, d in detections.items()}
     if not shared:
         raise InvalidInput(
             f"the detection runs of {', '.join(models)} share no frame with the ground truth"
