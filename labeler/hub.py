@@ -58,8 +58,14 @@ class SequenceServer:
             sessions = list(self.sessions.values())
             self.sessions.clear()
         for session in sessions:
-            session.close()
+            _close_session(session)
         self.server.stop()
+
+
+def _close_session(session: ReviewSession) -> None:
+    session.close()
+    if isinstance(session.view, ViserClientView):
+        session.view.close()
 
 
 class ReviewHub:
@@ -158,7 +164,7 @@ class ReviewHub:
                     running.pending.pop(client.client_id, None)
                     session = running.sessions.pop(client.client_id, None)
                 if session is not None:
-                    session.close()
+                    _close_session(session)
 
             scene.start()
         except BaseException:

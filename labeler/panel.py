@@ -3,7 +3,8 @@
 Button labels are part of the interface (the proxy's keyboard script and the browser tests click them
 by label): "Accept", "Delete", "Restore", "Promote", "Next unreviewed", "Previous unreviewed", "Undo",
 "Redo", "Fit box", "Merge", "Split", "Draw box", "Add tree from box", "Toggle ground", "Full detail",
-"Mark review complete"; the dropdown "Cluster"; the number inputs "Box x" ... "Box dz" (world
+"Mark review complete"; the dropdown "Cluster"; the "Layers" and "Replay" folders
+(:mod:`labeler.layer_view`); the number inputs "Box x" ... "Box dz" (world
 coordinates, metres). Hotkeys (viser's command palette, no modifier): a d r p n b u y f g.
 """
 
@@ -20,6 +21,7 @@ import viser
 from app.models import Role
 from labeler.drawing import RECT_NODE
 from labeler.geometry import CameraView, box_segments
+from labeler.layer_view import LayerControls
 from labeler.scene import GROUND_NODE, MAP_NODE
 from labeler.session import ReviewSession
 from labeler.state import DRAW_COLOR, SELECTED_COLOR, STATUS_COLORS
@@ -70,6 +72,7 @@ class ViserClientView:
         self.client = client
         self.title = title
         self.session: ReviewSession | None = None
+        self.layers: LayerControls | None = None
         self._gizmo: viser.TransformControlsHandle | None = None
         self._box_inputs: dict[str, viser.GuiNumberHandle[float]] = {}
         # What each Box input last showed (typed by the user or written by a render): a render writes
@@ -122,6 +125,8 @@ class ViserClientView:
         with gui.add_folder("View"):
             self._button("Toggle ground", session.toggle_ground, edits=False)
             self._button("Full detail", session.full_detail, edits=False)
+        self.layers = LayerControls(self.client, session.scene)
+        self.layers.build(self._guard)
         self._info = gui.add_markdown("")
         self._button("Mark review complete", session.mark_review_complete)
         for key, label, name in HOTKEYS:
@@ -130,6 +135,11 @@ class ViserClientView:
         self.client.scene.on_click()(self._guard(self._on_click))
         self.client.scene.on_rect_select(modifier="shift")(self._guard(self._on_rect))
         session.render()
+
+    def close(self) -> None:
+        """The client left: stop its replay."""
+        if self.layers is not None:
+            self.layers.close()
 
     def _button(self, label: str, action: Callable[[], Any], *, edits: bool = True) -> None:
         """A button; editing ones are disabled for users below the annotator role."""
