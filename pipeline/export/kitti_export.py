@@ -41,7 +41,6 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.box_counts import PointCounter
 from pipeline.executor import Executor, ProgressCallback, SerialExecutor
 from pipeline.export.manifest import (
     MANIFEST_VERSION,
@@ -174,9 +173,9 @@ def _export_frame(job: _FrameJob) -> tuple[int, int, int, int]:
     lines = [
         label_from_box(f.box, calib, image_wh, job.class_name, upright=True) for f in job.labels
     ]
-    counter = PointCounter(np.ascontiguousarray(sparse[:, :3]), None)
+    xyz = np.asarray(sparse[:, :3], dtype=np.float64)  # what Box3D.contains tests
     in_image = [(f, line) for f, line in zip(job.labels, lines, strict=True) if line is not None]
-    kept = [line for f, line in in_image if counter.count(f.box) > 0]
+    kept = [line for f, line in in_image if np.any(f.box.contains(xyz))]
     write_label_file(out / "label_2" / f"{name}.txt", kept)
     write_calib_file(out / "calib" / f"{name}.txt", calib)
     image = out / "image_2" / f"{name}.png"
