@@ -111,7 +111,8 @@ def test_password_change_and_revoke_all(session: Session) -> None:
         for _ in range(2)
     ]
     user_service.update_user(session, user_id=user.id, data=UserUpdate(password="new-password-1"))
-    assert auth_service.revoke_all(session, user_id=user.id) == 2
+    # The password change revoked both sessions already (issue 15, item 8).
+    assert auth_service.revoke_all(session, user_id=user.id) == 0
     for token in tokens:
         with pytest.raises(AuthenticationRequired):
             auth_service.resolve_token(session, token=token, secret_key=KEY)
