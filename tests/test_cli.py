@@ -232,9 +232,9 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
     assert recorded["refine"]["voxel_m"] == RefineConfig().voxel_m
     assert recorded["refine"]["correction_gain"] == 0.5
     bad = run_cli(data, "fuse", "w", "--voxel-m", "0")
-    assert bad.returncode == 2 and "voxel_m" in bad.stderr
+    assert bad.returncode == 2 and "--voxel-m should be greater than 0" in bad.stderr
     bad_gain = run_cli(data, "fuse", "w", "--refine-poses", "--refine-gain", "0")
-    assert bad_gain.returncode == 2 and "correction_gain" in bad_gain.stderr
+    assert bad_gain.returncode == 2 and "--refine-gain should be greater than 0" in bad_gain.stderr
     missing = run_cli(data, "labels", "nope")
     assert missing.returncode == 1
     assert "no sequence named 'nope'" in missing.stderr

@@ -79,7 +79,7 @@ def test_simulate_into_a_full_folder_names_the_overwrite_flag(tmp_path: Path) ->
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     result = run_cli(tmp_path, "simulate", str(out), "--frames", "1")
-    assert result.returncode == 2
+    assert result.returncode == 1
     assert result.stderr.strip() == f"error: {out} is not empty: pass --overwrite to replace it"
     assert "overwrite=True" not in result.stderr
     assert (out / "keep.txt").read_text() == "mine"

@@ -58,7 +58,7 @@ def simulate(
     from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence
 
     if not overwrite and out_dir.is_dir() and any(out_dir.iterdir()):
-        fail(f"{out_dir} is not empty: pass --overwrite to replace it", code=2)
+        fail(f"{out_dir} is not empty: pass --overwrite to replace it")
     try:
         camera = CameraIntrinsics()
         if (width, height) != (camera.width_px, camera.height_px):
