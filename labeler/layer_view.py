@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from app.services.errors import DomainError
 from labeler.layers import (
     CAMERA_COLOR,
     CYLINDER_SIDES,
@@ -109,7 +110,13 @@ class LayerControls:
         """Add the two folders (``guard`` wraps each handler: errors become notifications)."""
         gui = self.client.gui
         options = detection_run_options(self.scene.engine, sequence_id=self.scene.sequence_id)
-        self.replay = self._load(options[0].run_id if options else None)
+        try:
+            self.replay = self._load(options[0].run_id if options else None)
+        except DomainError as exc:  # e.g. a run with frames that have no pose: the rest still works
+            self.replay = self._load(None)
+            self.client.add_notification(
+                "Detection run not shown", str(exc), color="red", auto_close_seconds=10.0
+            )
         labels = run_options(options)
         with gui.add_folder("Layers"):
             gui.add_html(layers_legend_html())
@@ -247,6 +254,11 @@ class LayerControls:
             return
         i, offset = self.frame, self._offset()
         pose = replay.poses[i]
+        if not np.all(np.isfinite(pose)):
+            for name in REPLAY_NODES.values():
+                scene.remove_by_name(name)
+            self._status.content = f"Frame {i} has no camera pose."
+            return
         points = frame_points(
             self.scene.engine, self.scene.settings.data_dir, sequence_id=self.scene.sequence_id,
             index=i, pose=pose, budget=REPLAY_POINT_BUDGET,

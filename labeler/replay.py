@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy.engine import Engine
+from sqlmodel import Session
 
 from app.db.engine import session_scope
+from app.models import Sequence
 from app.services import detection, sequences, tracking
 from app.services.errors import InvalidInput
 from app.services.storage import sequence_store, storage_errors
@@ -26,6 +28,7 @@ from labeler.geometry import voxel_downsample
 from labeler.layers import trunks_to_world
 from pipeline.geometry.transforms import apply
 from pipeline.io.frames import StoredFrames
+from pipeline.io.layout import POSES_KEY, POSES_REFINED_KEY
 from pipeline.types import FloatArray
 
 __all__ = [
@@ -168,15 +171,34 @@ def tree_map_world(tree_map: npt.ArrayLike, tracks: Mapping[int, FloatArray]) ->
     return out
 
 
+def _poses(session: Session, data_dir: Path, sequence: Sequence) -> FloatArray:
+    """(frame_count, 4, 4) camera-to-world poses: the stored ones (refined when the map used them),
+    else the frames' rows (NaN where a frame has none), as the trajectory is found."""
+    if sequence.storage_dir:
+        store = sequence_store(data_dir, sequence)
+        if store.exists(POSES_REFINED_KEY) or store.exists(POSES_KEY):
+            return tracking.camera_poses(data_dir=data_dir, sequence=sequence)
+    count = int(sequence.frame_count)
+    poses = np.full((count, 4, 4), np.nan)
+    frames = sequences.list_frames(session, sequence_id=sequence.id or 0, limit=max(count, 1))
+    for f in frames:
+        if 0 <= f.index < count and len(f.pose) == 16:
+            poses[f.index] = np.asarray(f.pose, dtype=np.float64).reshape(4, 4)
+    return poses
+
+
 def load_replay(engine: Engine, data_dir: Path, *, sequence_id: int, run_id: int | None) -> Replay:
     """Poses, the detection run ``run_id`` and the latest track run made from it.
+
+    A frame without a pose (no stored poses, no pose row) has a NaN pose; a run with detections
+    on such a frame is refused.
 
     ``run_id`` None: the poses only. Raises :class:`~app.services.errors.InvalidInput` for a run
     of another sequence or frames without poses, ``NotFound`` for an unknown run.
     """
     with session_scope(engine) as session:
         sequence = sequences.get_sequence(session, sequence_id=sequence_id)
-        poses = tracking.camera_poses(data_dir=data_dir, sequence=sequence)
+        poses = _poses(session, data_dir, sequence)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4):
             raise InvalidInput(f"sequence {sequence.name!r}: camera poses of shape {poses.shape}")
         count = min(int(sequence.frame_count), len(poses))
