@@ -29,6 +29,9 @@ Usage (from the repository root)::
     .venv/bin/python -m benchmarks.detector [--quick] [--max-minutes 15] [--stride 20]
         [--width 1280 --height 720] [--pointrcnn-minutes 3] [--keep]
 
+``--reuse DIR``: only the evaluation, of the walk and the finished training runs (their best
+checkpoints) that a ``--keep`` run left in DIR.
+
 ``--quick``: 640 x 360, 600 camera frames per walk (30 kept), clusters of 500 points (the
 default 2,000 finds none in so few low-resolution frames), 2 training minutes, 1 PointRCNN
 minute -- a check that everything runs. The last line of stdout is one JSON object: per model
@@ -40,6 +43,7 @@ minute -- a check that everything runs. The last line of stdout is one JSON obje
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import statistics
@@ -133,6 +137,16 @@ def train_model(
     result = train([export], out, config, on_epoch=report, resume=False)
     minutes_taken = (time.perf_counter() - t0) / 60
     return result.checkpoint_best, minutes_taken, result.device, result.epochs
+
+
+def reused_run(run: Path) -> tuple[Path, float, str, int] | None:
+    """Checkpoint, training minutes, device and epochs of a finished run a --keep left behind."""
+    best, metrics = run / "checkpoint_best.pt", run / "metrics.json"
+    if not (best.is_file() and metrics.is_file()):
+        return None
+    data = json.loads(metrics.read_text())
+    epochs = data["epochs"]
+    return best, epochs[-1]["elapsed_s"] / 60, data["device"], len(epochs)
 
 
 def rows_of(found: tuple[TreeDetection, ...]) -> list[list[float]]:
@@ -236,32 +250,43 @@ def main() -> None:
     parser.add_argument("--eval-layout", default="rows")
     parser.add_argument("--seed", type=int, default=0, help="training seed")
     parser.add_argument("--keep", action="store_true")
+    parser.add_argument(
+        "--reuse",
+        type=Path,
+        default=None,
+        help="evaluate the exports, walk and checkpoints a --keep run left there",
+    )
     args = parser.parse_args()
     if args.quick:
         args.width, args.height, args.frames = 640, 360, args.frames or 600
         args.max_minutes, args.pointrcnn_minutes = 2.0, 1.0
     exit_cleanly_on_sigterm()
     info = machine_info()
-    work = scratch_dir("detector")
+    work = args.reuse if args.reuse else scratch_dir("detector")
     t_start = time.perf_counter()
     try:
-        data_dir = work / "data"
-        export = build_export(work, data_dir, args)
         eval_folder = work / "eval"
-        simulate(data_dir, eval_folder, args.eval_seed, args.eval_layout, args, args.eval_frames)
-        prep_minutes = (time.perf_counter() - t_start) / 60
         trained: list[tuple[str, Path, float, str, int]] = []
-        ckpt, minutes, device, epochs = train_model("bev", export, work / "bev", args.max_minutes,
-                                                    args)  # fmt: skip
-        trained.append(("bev", ckpt, minutes, device, epochs))
-        try:
-            get_family("pointrcnn")
-            ckpt, minutes, device, epochs = train_model(
-                "pointrcnn", export, work / "pointrcnn", args.pointrcnn_minutes, args
-            )
-            trained.append(("pointrcnn", ckpt, minutes, device, epochs))
-        except FamilyUnavailable as exc:
-            log(f"PointRCNN skipped: {exc}")
+        if args.reuse:
+            prep_minutes = math.nan
+            for kind in ("bev", "pointrcnn"):
+                found_run = reused_run(work / kind)
+                if found_run is not None:
+                    trained.append((kind, *found_run))
+        else:
+            data_dir = work / "data"
+            export = build_export(work, data_dir, args)
+            simulate(data_dir, eval_folder, args.eval_seed, args.eval_layout, args,
+                     args.eval_frames)  # fmt: skip
+            prep_minutes = (time.perf_counter() - t_start) / 60
+            trained.append(("bev", *train_model("bev", export, work / "bev", args.max_minutes,
+                                                args)))  # fmt: skip
+            try:
+                get_family("pointrcnn")
+                trained.append(("pointrcnn", *train_model(
+                    "pointrcnn", export, work / "pointrcnn", args.pointrcnn_minutes, args)))  # fmt: skip
+            except FamilyUnavailable as exc:
+                log(f"PointRCNN skipped: {exc}")
 
         folder = read_sequence_folder(eval_folder)
         truth_of = frame_truth(eval_folder)
@@ -302,7 +327,7 @@ def main() -> None:
                 for k, v in r["bins"].items()))  # fmt: skip
         emit(result)
     finally:
-        if args.keep:
+        if args.keep or args.reuse:
             log(f"kept {work}")
         else:
             remove_scratch(work)
