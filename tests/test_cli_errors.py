@@ -227,3 +227,12 @@ def test_a_bad_setting_outside_open_runtime_is_one_sentence(
         "error: ARBORIST_ORPHAN_GRACE_S should be a valid number, unable to parse string as a "
         "number (got 'soon')\n"
     )
+
+
+def test_no_arguments_print_the_help_not_an_error(cli: Cli) -> None:
+    for args in ((), ("jobs",)):
+        code, out, err = cli(*args)
+        assert code == 2
+        assert err == ""
+        assert out.startswith(f"Usage: arborist {' '.join(args)}".rstrip() + " [OPTIONS] COMMAND")
+        assert "error" not in out

@@ -185,6 +185,9 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         sys.exit(130)
     except usage_error as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # `arborist`, `arborist jobs`: the help
+            typer.echo(exc.format_message())  # type: ignore[attr-defined]
+            sys.exit(int(getattr(exc, "exit_code", 2)))
         typer.secho(f"error: {usage_sentence(exc)}", fg=typer.colors.RED, err=True)
         ctx = getattr(exc, "ctx", None)
         if ctx is not None:
