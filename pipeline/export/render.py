@@ -56,13 +56,12 @@ def render_depth_image(points: npt.ArrayLike, calibration: Calibration) -> npt.N
     v = np.rint(c.cy_px - c.fy_px * z / x)
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     x, u, v = x[inside], u[inside].astype(np.int64), v[inside].astype(np.int64)
-    pixel = v * width + u
-    order = np.lexsort((x, pixel))  # per pixel, nearest first
-    first = np.r_[True, pixel[order][1:] != pixel[order][:-1]]
-    chosen = order[first]
-    shade = np.rint(255 * np.clip(1 - x[chosen] / DEPTH_RANGE_M, 0, 1)).astype(np.uint8)
+    depth = np.full(height * width, np.inf)
+    np.minimum.at(depth, v * width + u, x)  # z-buffer: the nearest point of each pixel
+    pixel = np.flatnonzero(np.isfinite(depth))
+    shade = np.rint(255 * np.clip(1 - depth[pixel] / DEPTH_RANGE_M, 0, 1)).astype(np.uint8)
     rgb = cv2.applyColorMap(shade.reshape(-1, 1), cv2.COLORMAP_TURBO)[:, 0, ::-1]  # BGR -> RGB
-    image.reshape(-1, 3)[pixel[chosen]] = rgb
+    image.reshape(-1, 3)[pixel] = rgb
     return image
 
 
