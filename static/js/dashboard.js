@@ -4,6 +4,7 @@
 // messages and error texts from the server are always shown literally.
 
 import { api } from "./api.js";
+import { JobForm, kindLabel, parseProblems } from "./job-form.js";
 
 const POLL_MS = 1500;
 const SEQUENCES_MAX_AGE_MS = 15000;
@@ -16,6 +17,7 @@ const state = {
   user: null,
   canLead: false,
   kinds: new Map(), // name -> kind
+  form: null, // JobForm of the launch form (leads only)
   sequences: new Map(), // id -> sequence
   progress: new Map(), // sequence id -> review progress (GET /api/sequences/{id}/review/progress)
   rows: new Map(), // job id -> row refs
@@ -211,7 +213,7 @@ async function loadProgress(list) {
 function renderSequenceOptions(list) {
   const select = $("launch-sequence");
   const current = select.value;
-  const options = [new Option("— none —", "")];
+  const options = [new Option("— choose a sequence —", "")];
   for (const s of list) options.push(new Option(`${s.name} (#${s.id})`, String(s.id)));
   select.replaceChildren(...options);
   if ([...select.options].some((o) => o.value === current)) select.value = current;
@@ -253,6 +255,8 @@ function buildJobRow(job) {
     },
   }, [refs.fill]);
   refs.percent = el("span", { className: "progress-text" });
+  refs.summary = el("span", { className: "result-summary" });
+  refs.warning = el("span", { className: "result-warning" });
   refs.message = el("span", { className: "message" });
   refs.errorText = el("pre", { className: "error-text" });
   refs.details = el("details", { className: "job-error" }, [
@@ -269,7 +273,7 @@ function buildJobRow(job) {
     el("td", {}, [refs.kind, refs.sequence]),
     el("td", {}, [refs.badge, refs.flag]),
     el("td", { className: "col-progress" }, [el("div", { className: "progress-wrap" }, [refs.bar, refs.percent])]),
-    el("td", { className: "cell-message" }, [refs.message, refs.details]),
+    el("td", { className: "cell-message" }, [refs.summary, refs.warning, refs.message, refs.details]),
     refs.attempts,
     el("td", {}, [refs.created, refs.duration]),
     refs.actions,
@@ -288,16 +292,35 @@ function jobDuration(job) {
   return finished ? `took ${text}` : `running ${text}`;
 }
 
+/**
+ * What a finished job's result says: its one-line `summary`, a `warning`, and whether it needs
+ * attention (a warning, or a summary that starts with "0 ", e.g. "0 clusters found: ...").
+ */
+function resultOutcome(job) {
+  const result = job.result && typeof job.result === "object" && !Array.isArray(job.result) ? job.result : {};
+  const summary = typeof result.summary === "string" ? result.summary.trim() : "";
+  let warning = "";
+  if (typeof result.warning === "string") warning = result.warning.trim();
+  else if (result.warning) warning = "the job reported a warning";
+  const attention = job.status === "succeeded" && Boolean(warning || /^0\s/.test(summary));
+  return { summary, warning: warning === summary ? "" : warning, attention };
+}
+
 function updateJobRow(refs, job) {
   const { tr } = refs;
   if (tr.dataset.status !== job.status) tr.dataset.status = job.status;
+  const outcome = resultOutcome(job);
+  if (outcome.attention) tr.dataset.attention = "warning";
+  else delete tr.dataset.attention;
 
   setText(refs.kind, job.kind);
   setText(refs.sequence, job.sequence_id ? `sequence ${sequenceLabel(job.sequence_id)}` : "");
   refs.sequence.hidden = !job.sequence_id;
 
-  setText(refs.badge, job.status);
-  refs.badge.className = `badge badge-${job.status}`;
+  // A succeeded job whose result needs attention is a warning (amber), not a green "succeeded".
+  setText(refs.badge, outcome.attention ? "warning" : job.status);
+  refs.badge.className = `badge badge-${outcome.attention ? "warning" : job.status}`;
+  refs.badge.title = outcome.attention ? "Succeeded, but the result needs attention" : "";
   refs.flag.hidden = !(job.cancel_requested && ACTIVE.has(job.status));
 
   const pct = Math.round(Math.min(Math.max(Number(job.progress) || 0, 0), 1) * 100);
@@ -307,9 +330,16 @@ function updateJobRow(refs, job) {
     refs.fill.style.width = `${pct}%`;
   }
   refs.bar.dataset.status = job.status;
+  if (outcome.attention) refs.bar.dataset.attention = "warning";
+  else delete refs.bar.dataset.attention;
   setText(refs.percent, `${pct} %`);
 
-  setText(refs.message, job.message || (job.status === "queued" ? "waiting for a worker" : ""));
+  setText(refs.summary, outcome.summary);
+  refs.summary.hidden = !outcome.summary;
+  setText(refs.warning, outcome.warning ? `Warning: ${outcome.warning}` : "");
+  refs.warning.hidden = !outcome.warning;
+  const idle = { queued: "waiting for a worker", running: "started; no progress reported yet" };
+  setText(refs.message, job.message || idle[job.status] || "");
   const error = job.error || "";
   setText(refs.errorText, error);
   refs.details.hidden = !error;
@@ -435,57 +465,16 @@ function pollNow() {
 
 // --- launch form ---------------------------------------------------------------------------------
 
-function schemaProperties(kind) {
-  const schema = (kind && kind.params_schema) || {};
-  const required = new Set(schema.required || []);
-  return Object.entries(schema.properties || {}).map(([name, prop]) => ({
-    name,
-    type: prop.type || (prop.anyOf ? prop.anyOf.map((p) => p.type).filter(Boolean).join(" or ") : ""),
-    required: required.has(name),
-    description: prop.description || "",
-  }));
-}
-
 function describeKind() {
-  const kind = state.kinds.get($("launch-kind").value);
-  setText($("launch-kind-help"), kind ? kind.description || "" : "");
-  const props = schemaProperties(kind);
-  const help = props.length
-    ? `Parameters: ${props
-        .map((p) => `${p.name}${p.type ? ` (${p.type}${p.required ? ", required" : ""})` : p.required ? " (required)" : ""}${p.description ? ` – ${p.description}` : ""}`)
-        .join("; ")}`
-    : "This kind takes no parameters.";
-  setText($("launch-params-help"), kind ? help : "");
-}
-
-function readParams() {
-  const text = $("launch-params").value.trim() || "{}";
-  let value;
-  try {
-    value = JSON.parse(text);
-  } catch (err) {
-    throw new Error(`Parameters are not valid JSON: ${err.message}`);
-  }
-  if (value === null || typeof value !== "object" || Array.isArray(value)) {
-    throw new Error("Parameters must be a JSON object, for example {}.");
-  }
-  return value;
-}
-
-// Picking a sequence fills in `sequence_id` when the kind takes one and the JSON is an object.
-function syncSequenceParam() {
-  const kind = state.kinds.get($("launch-kind").value);
-  if (!schemaProperties(kind).some((p) => p.name === "sequence_id")) return;
-  let params;
-  try {
-    params = readParams();
-  } catch {
-    return;
-  }
-  const chosen = $("launch-sequence").value;
-  if (chosen) params.sequence_id = Number(chosen);
-  else delete params.sequence_id;
-  $("launch-params").value = JSON.stringify(params);
+  const kind = state.kinds.get($("launch-kind").value) || null;
+  setText($("launch-kind-help"), kind ? `Job kind ${kind.name}` : "");
+  state.form.setKind(kind);
+  const schema = (kind && kind.params_schema) || {};
+  const names = Object.keys(schema.properties || {});
+  setText(
+    $("launch-params-help"),
+    kind ? (names.length ? `Top-level keys: ${names.join(", ")}.` : "This kind takes no parameters.") : "",
+  );
 }
 
 async function loadKinds() {
@@ -496,7 +485,12 @@ async function loadKinds() {
     );
     state.kinds = new Map(kinds.map((k) => [k.name, k]));
     const select = $("launch-kind");
-    select.replaceChildren(...kinds.map((k) => new Option(k.name, k.name)));
+    const options = kinds.map((k) => {
+      const option = new Option(kindLabel(k), k.name);
+      option.title = k.name;
+      return option;
+    });
+    select.replaceChildren(...options);
     $("launch-submit").disabled = kinds.length === 0;
     if (!kinds.length) showMessage($("launch-error"), "No job kinds are available to your role.");
     describeKind();
@@ -512,30 +506,40 @@ async function launchJob(event) {
   if (submit.disabled) return;
   showMessage($("launch-error"), "");
   showMessage($("launch-ok"), "");
+  const form = state.form;
+  form.clearErrors();
+  const kind = $("launch-kind").value;
+  if (!kind) {
+    showMessage($("launch-error"), "Choose what to run.");
+    return;
+  }
   let params;
   try {
-    params = readParams();
+    params = form.params();
   } catch (err) {
     showMessage($("launch-error"), err.message);
+    $("launch-advanced").open = true;
     $("launch-params").focus();
     return;
   }
-  const kind = $("launch-kind").value;
-  if (!kind) {
-    showMessage($("launch-error"), "Choose a job kind.");
-    return;
-  }
-  const sequence = $("launch-sequence").value;
-  const body = { kind, params, sequence_id: sequence ? Number(sequence) : null };
+  const body = { kind, params, sequence_id: form.sequenceId() };
 
   submit.disabled = true;
   setText(submit, "Launching…");
   try {
     const job = await api("/api/jobs", { method: "POST", body });
-    showMessage($("launch-ok"), `Job #${job.id} (${job.kind}) queued.`);
+    showMessage($("launch-ok"), `Job #${job.id} (${kindLabel(state.kinds.get(job.kind) || job)}) queued.`);
     pollNow();
   } catch (err) {
-    if (err.status !== 401) showMessage($("launch-error"), err.detail || err.message);
+    if (err.status === 401) return;
+    if (err.status === 422) {
+      const problems = parseProblems(err.detail, err.body);
+      const unmatched = form.showErrors(problems);
+      const marked = unmatched.length < problems.length;
+      showMessage($("launch-error"), marked ? `Check the marked fields. ${err.detail}` : err.detail);
+    } else {
+      showMessage($("launch-error"), err.detail || err.message);
+    }
   } finally {
     submit.disabled = false;
     setText(submit, "Launch");
@@ -546,11 +550,15 @@ function setUpLaunchForm() {
   const form = $("launch-form");
   form.hidden = false;
   form.addEventListener("submit", launchJob);
-  $("launch-kind").addEventListener("change", () => {
-    describeKind();
-    syncSequenceParam();
+  state.form = new JobForm({
+    fields: $("launch-fields"),
+    json: $("launch-params"),
+    jsonError: $("launch-json-error"),
+    sequence: $("launch-sequence"),
+    sequenceField: $("launch-sequence-field"),
+    sequenceError: $("launch-sequence-error"),
   });
-  $("launch-sequence").addEventListener("change", syncSequenceParam);
+  $("launch-kind").addEventListener("change", describeKind);
   // Ctrl/Cmd+Enter in the JSON box submits (plain Enter adds a line).
   $("launch-params").addEventListener("keydown", (event) => {
     if (event.key === "Enter" && (event.ctrlKey || event.metaKey)) form.requestSubmit();

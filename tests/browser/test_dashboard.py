@@ -206,7 +206,8 @@ def test_launch_form_shows_errors_and_launches(page: Page, page_errors: list[str
     expect(error).to_contain_text("invalid parameters for job kind 'storage.verify'")
     expect(error).to_contain_text("sequence_id")
 
-    # Not JSON: caught before sending.
+    # Not JSON: caught before sending (the JSON box is the form's "Advanced (JSON)" view).
+    page.click("#launch-advanced summary")
     page.fill("#launch-params", "{")
     page.click("#launch-submit")
     expect(error).to_contain_text("not valid JSON")
