@@ -9,8 +9,10 @@ camera-to-world pose:
    of view (:class:`~pipeline.tracking.config.FieldOfView`, in this frame's camera frame) are
    deleted: the camera has left them behind. A tree hidden behind another one *inside* the view
    keeps its track (it only misses detections).
-3. Tracks and measurements are associated (:func:`~pipeline.tracking.associate.associate` on the
-   squared Mahalanobis distances, chi-square gate); matched tracks are updated.
+3. Tracks and measurements are associated (the rule of
+   :func:`~pipeline.tracking.associate.associate` on the squared Mahalanobis distances,
+   chi-square gate; the Hungarian step only where tracks and detections conflict); matched
+   tracks are updated.
 4. Tracks without a detection age by one frame; a confirmed track is deleted after
    ``max_age_frames`` frames in a row without one, a tentative one after
    ``tentative_max_age_frames``. Each unmatched measurement starts a tentative track
@@ -20,9 +22,10 @@ camera-to-world pose:
 ages its tracks by one per kept frame).
 
 All live tracks are one float64 table, one row per field of :data:`COLUMNS` and one column per
-track, so that a frame costs a fixed number of whole-row array operations whatever the number of
-trees. Every confirmed track, deleted or alive, is kept
-for the tree map (:meth:`TreeTracker.tree_map`).
+track (by increasing id), and a frame is two numba kernels over it
+(:mod:`pipeline.tracking.kernels`) with ``scipy.optimize.linear_sum_assignment`` between them
+when there are conflicts. Every confirmed track, deleted or alive, is kept for the tree map
+(:meth:`TreeTracker.tree_map`).
 """
 
 from __future__ import annotations
@@ -31,11 +34,19 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
 
 from pipeline.detectors.base import TreeDetection
-from pipeline.tracking.associate import associate
 from pipeline.tracking.config import FieldOfView, TrackerConfig
-from pipeline.tracking.kalman import inverse_innovation, mahalanobis_sq, unpack, update
+from pipeline.tracking.kalman import unpack
+from pipeline.tracking.kernels import (
+    BAD_DETECTIONS,
+    BAD_POSE,
+    CONFLICT,
+    begin_frame,
+    finish_frame,
+    pack_params,
+)
 from pipeline.tracking.tree_map import TreeMap
 
 __all__ = ["COLUMNS", "FRAME_TRACK_COLUMNS", "FrameTracks", "TreeTracker"]
@@ -105,9 +116,10 @@ class FrameTracks:
 
 
 def _as_rows(detections: npt.ArrayLike | object) -> FloatArray:
-    """(M, 6) rows ``x y z_bottom diameter height score`` from detections or such an array."""
+    """(M, 6) rows ``x y z_bottom diameter height score`` from detections or such an array
+    (C-contiguous float64; finiteness is checked by the kernel)."""
     if isinstance(detections, np.ndarray):
-        arr = np.asarray(detections, dtype=np.float64)
+        arr = np.ascontiguousarray(detections, dtype=np.float64)
     else:
         items = list(detections)  # type: ignore[call-overload]
         if items and isinstance(items[0], TreeDetection):
@@ -115,24 +127,35 @@ def _as_rows(detections: npt.ArrayLike | object) -> FloatArray:
                 [(d.x_m, d.y_m, d.z_bottom_m, d.diameter_m, d.height_m, d.score) for d in items]
             )
         else:
-            arr = np.asarray(items, dtype=np.float64)
+            arr = np.ascontiguousarray(items, dtype=np.float64)
     if arr.size == 0:
-        return np.zeros((0, 6))
+        return _NO_DETECTIONS
     if arr.ndim != 2 or arr.shape[1] != 6:
         raise ValueError(
             "detections must be TreeDetections or an (M, 6) array of x_m y_m z_bottom_m "
             f"diameter_m height_m score, got shape {arr.shape}"
         )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("detections must be finite")
     return arr
 
 
+_NO_DETECTIONS = np.zeros((0, 6))  # size 0: nothing to change in it
+_NO_PAIRS = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+
 def _check_pose(pose: npt.ArrayLike) -> FloatArray:
-    m = np.asarray(pose, dtype=np.float64)
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+    m = np.ascontiguousarray(pose, dtype=np.float64)
+    if m.shape != (4, 4):
         raise ValueError(f"camera_to_world must be a finite (4, 4) matrix, got shape {m.shape}")
     return m
+
+
+def _grown(a: np.ndarray, *shape: int) -> np.ndarray:
+    """``a`` enlarged (doubling) to at least ``shape`` along each axis, contents kept."""
+    new = tuple(max(have, 2 * have if need > have else have, need)
+                for have, need in zip(a.shape, shape, strict=True))  # fmt: skip
+    out = np.zeros(new, dtype=a.dtype)
+    out[tuple(slice(0, s) for s in a.shape)] = a
+    return out
 
 
 class TreeTracker:
@@ -150,20 +173,42 @@ class TreeTracker:
         self.fov = fov or FieldOfView()
         cfg = self.config
         sx, sy, sw = cfg.measurement_sd_m
-        self._r_cam = (sx * sx, sy * sy, sw * sw)
         qx, qy, qw = cfg.process_sd_m
-        self._q = np.array([qx * qx, 0.0, qy * qy, qw * qw])[:, None]
-        self._gate = cfg.gate
-        self._tentative_penalty = self._gate if cfg.prefer_confirmed else 0.0
+        gate = cfg.gate
         half = np.radians(self.fov.horizontal_fov_deg) / 2
         self._tan_half, self._half_inv_cos = float(np.tan(half)), float(0.5 / np.cos(half))
         self._range_sq = self.fov.max_range_m**2
-        self._tracks = np.zeros((len(COLUMNS), 0))
-        self._archive: list[FloatArray] = []
-        self._next_id = 0
+        self._params = pack_params(
+            gate=gate,
+            tan_half=self._tan_half,
+            half_inv_cos=self._half_inv_cos,
+            range_sq_m2=self._range_sq,
+            min_score=cfg.min_score,
+            r_cam=(sx * sx, sy * sy, sw * sw),
+            q=(qx * qx, 0.0, qy * qy, qw * qw),
+            min_hits=cfg.min_hits,
+            max_age_frames=cfg.max_age_frames,
+            tentative_max_age_frames=cfg.tentative_max_age_frames,
+            tentative_penalty=gate if cfg.prefer_confirmed else 0.0,
+        )
+        # packed arrays of the kernels (pipeline.tracking.kernels): live tracks, deleted
+        # confirmed ones, [n live, n archived, next id], and per-frame scratch
+        self._table = np.zeros((len(COLUMNS), 64))
+        self._archive = np.zeros((len(COLUMNS), 64))
+        self._state = np.zeros(3, dtype=np.int64)
+        self._z = np.zeros((6, 64))
+        self._d2 = np.zeros((64, 64))
+        self._s_inv = np.zeros((4, 64))
+        self._match = np.zeros(64, dtype=np.int64)
+        self._busy = np.zeros((2, 64), dtype=np.int64)
         self._last_frame: int | None = None
 
     # -- state ---------------------------------------------------------------------------------
+    @property
+    def _tracks(self) -> FloatArray:
+        """The live part of the track table, (len(COLUMNS), N) (a view)."""
+        return self._table[:, : self._state[0]]
+
     @property
     def x(self) -> FloatArray:
         """States ``[x, y, w]`` of the live tracks, (N, 3), world frame, metres."""
@@ -184,20 +229,30 @@ class TreeTracker:
 
     def _in_view(self, x: FloatArray, y: FloatArray, w: FloatArray) -> npt.NDArray[np.bool_]:
         """:meth:`FieldOfView.contains` without trigonometry: the trunk's circle touches the
-        wedge ``|y| <= x tan(h)`` (distance of the centre to its edge line <= w / 2)."""
+        wedge ``|y| <= x tan(h)`` (distance of the centre to its edge line <= w / 2); the
+        kernels' test, array form."""
         return np.asarray(
             (x > 0)
             & (x * x + y * y <= self._range_sq)
             & (np.abs(y) <= x * self._tan_half + w * self._half_inv_cos)
         )
 
-    def _r_world(self, rot: FloatArray) -> FloatArray:
-        """Packed ``R`` in the world frame: the camera's x/y noise rotated with the pose."""
-        rxx, ryy, rww = self._r_cam
-        a, b, c, d = rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1]
-        return np.array(
-            [a * a * rxx + b * b * ryy, a * c * rxx + b * d * ryy, c * c * rxx + d * d * ryy, rww]
-        )
+    def _reserve(self, n_tracks: int, n_detections: int) -> None:
+        """Grow the packed arrays for a frame of ``n_detections`` with ``n_tracks`` live."""
+        total = n_tracks + n_detections
+        if self._table.shape[1] < total:
+            self._table = _grown(self._table, len(COLUMNS), total)
+        if self._archive.shape[1] < self._state[1] + n_tracks:
+            self._archive = _grown(self._archive, len(COLUMNS), int(self._state[1]) + n_tracks)
+        if self._z.shape[1] < n_detections:
+            self._z = _grown(self._z, 6, n_detections)
+        if self._d2.shape[0] < n_tracks or self._d2.shape[1] < n_detections:
+            self._d2 = _grown(self._d2, n_tracks, n_detections)
+        if self._s_inv.shape[1] < n_tracks:
+            self._s_inv = _grown(self._s_inv, 4, n_tracks)
+            self._match = _grown(self._match, n_tracks)
+        if self._busy.shape[1] < total:
+            self._busy = _grown(self._busy, 2, total)
 
     # -- one frame -----------------------------------------------------------------------------
     def step(
@@ -214,116 +269,43 @@ class TreeTracker:
             ``x_m y_m z_bottom_m diameter_m height_m score``.
         camera_to_world : array-like of shape (4, 4)
             The frame's pose.
+
+        Raises
+        ------
+        ValueError
+            For a frame not after the previous one, malformed or non-finite detections or pose
+            (the tracker is left as it was).
         """
         frame = int(frame)
         if self._last_frame is not None and frame <= self._last_frame:
             raise ValueError(f"frames must increase: {frame} after {self._last_frame}")
-        det = _as_rows(detections).T  # (6, M)
+        det = _as_rows(detections)
         pose = _check_pose(camera_to_world)
+        n = int(self._state[0])
+        self._reserve(n, len(det))
+        table, archive, state = self._table, self._archive, self._state
+        z, s_inv, match = self._z, self._s_inv, self._match
+        d2, busy = self._d2, self._busy
+        code, m, cost = begin_frame(
+            table, archive, state, det, pose, self._params, z, d2, s_inv, match, busy
+        )
+        if code == BAD_POSE:
+            raise ValueError("camera_to_world must be a finite (4, 4) matrix")
+        if code == BAD_DETECTIONS:
+            raise ValueError("detections must be finite")
         self._last_frame = frame
-        rot, origin = pose[:3, :3], pose[:3, 3:4]
-        cfg = self.config
-        if det.shape[1]:
-            keep = self._in_view(det[0], det[1], det[3])
-            if cfg.min_score > -np.inf:
-                keep &= det[5] >= cfg.min_score
-            if not keep.all():
-                det = det[:, keep]
-        # measurements z = [x, y, w]: bottom centres in the world frame, detected diameters
-        z = rot @ det[:3] + origin
-        z_bottom = z[2].copy()
-        z[2] = det[3]
-        t = self._tracks
-        t[PXX : PWW + 1] += self._q  # predict: x' = x, P' = P + Q
-        t[MATCHED] = 0.0
-        if t.shape[1]:
-            cam = rot.T @ (t[(X, Y, ZB), :] - origin)
-            visible = self._in_view(cam[0], cam[1], t[W])
-            if not visible.all():
-                self._drop(~visible)
-                t = self._tracks
-        if t.shape[1] and z.shape[1]:
-            s_inv = inverse_innovation(t[PXX : PWW + 1], self._r_world(rot))
-            d2 = mahalanobis_sq(t[X : W + 1], s_inv, z)
-            pairs = associate(d2, self._gate, row_penalty=t[PEN])
-            rows, cols = pairs.tracks, pairs.detections
-            if len(rows):
-                sub = t[:, rows]
-                x_new, p_new = update(
-                    sub[X : W + 1], sub[PXX : PWW + 1], z[:, cols], s_inv[:, rows]
-                )
-                sub[X : W + 1] = x_new
-                sub[PXX : PWW + 1] = p_new
-                hits = sub[HITS] + 1
-                sub[ZB] += (z_bottom[cols] - sub[ZB]) / hits
-                sub[HT] += (det[4, cols] - sub[HT]) / hits
-                sub[SC] = det[5, cols]
-                sub[HITS] = hits
-                sub[MISSES] = -1  # +1 below
-                sub[LAST] = frame
-                sub[MATCHED] = 1.0
-                confirmed = hits >= cfg.min_hits
-                sub[LIMIT] = np.where(confirmed, cfg.max_age_frames, cfg.tentative_max_age_frames)
-                sub[PEN] = np.where(confirmed, 0.0, self._tentative_penalty)
-                t[:, rows] = sub
-                if len(rows) < z.shape[1]:
-                    free = pairs.unmatched_detections
-                    z, z_bottom, det = z[:, free], z_bottom[free], det[:, free]
-                else:
-                    z = z[:, :0]
-        if t.shape[1]:
-            t[MISSES] += 1
-            old = t[MISSES] >= t[LIMIT]
-            if old.any():
-                self._drop(old)
-        if z.shape[1]:
-            self._birth(frame, z, z_bottom, det, self._r_world(rot))
-        return self._frame_output(frame, rot, origin)
-
-    def _birth(
-        self, frame: int, z: FloatArray, z_bottom: FloatArray, det: FloatArray, r: FloatArray
-    ) -> None:
-        k = z.shape[1]
-        cfg = self.config
-        confirmed = cfg.min_hits <= 1
-        new = np.empty((len(COLUMNS), k))
-        new[X : W + 1] = z
-        new[HT] = det[4]
-        new[SC] = det[5]
-        new[ZB] = z_bottom
-        new[PXX : PWW + 1] = r[:, None]
-        new[ID] = np.arange(self._next_id, self._next_id + k)
-        new[(HITS, MISSES, FIRST, LAST, MATCHED, LIMIT, PEN), :] = np.array(
-            [1.0, 0.0, frame, frame, 1.0,
-             cfg.max_age_frames if confirmed else cfg.tentative_max_age_frames,
-             0.0 if confirmed else self._tentative_penalty]
-        )[:, None]  # fmt: skip
-        self._next_id += k
-        self._tracks = np.concatenate([self._tracks, new], axis=1)
-
-    def _drop(self, mask: npt.NDArray[np.bool_]) -> None:
-        """Delete the tracks of ``mask``, keeping the confirmed ones for the tree map."""
-        gone = self._tracks[:, mask]
-        gone = gone[:, gone[HITS] >= self.config.min_hits]
-        if gone.shape[1]:
-            self._archive.append(gone)
-        self._tracks = self._tracks[:, ~mask]
-
-    def _frame_output(self, frame: int, rot: FloatArray, origin: FloatArray) -> FrameTracks:
-        t = self._tracks
-        out = np.empty((len(FRAME_TRACK_COLUMNS), t.shape[1]))
-        out[0] = t[ID]
-        np.greater_equal(t[HITS], self.config.min_hits, out=out[1])
-        out[2] = t[MATCHED]
-        out[3:6] = rot.T @ (t[(X, Y, ZB), :] - origin)
-        out[6:9] = t[W : SC + 1]
-        return FrameTracks(frame, out.T)
+        rows_a, cols_a = linear_sum_assignment(cost) if code == CONFLICT else _NO_PAIRS
+        rows = finish_frame(
+            table, archive, state, pose, self._params, z, m, s_inv, match, frame, d2, busy,
+            rows_a, cols_a,
+        )  # fmt: skip
+        return FrameTracks(frame, rows)
 
     # -- the map -------------------------------------------------------------------------------
     def tree_map(self) -> TreeMap:
         """One row per confirmed track so far, deleted or alive, by increasing id."""
         live = self._tracks[:, self._tracks[HITS] >= self.config.min_hits]
-        table = np.concatenate([*self._archive, live], axis=1)
+        table = np.concatenate([self._archive[:, : self._state[1]], live], axis=1)
         table = table[:, np.argsort(table[ID], kind="stable")]
         return TreeMap(
             ids=table[ID].astype(np.int64),
