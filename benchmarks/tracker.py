@@ -25,6 +25,11 @@ Steps:
    chi-square gate and confirmed-first pricing, ``update()`` of each matched filter.
 5. Both must give the same tracks: per frame the same track ids, confirmation and matches, and
    states equal to 1e-9 m; the tree maps likewise. The script exits non-zero otherwise.
+6. Cold and cached start of the numba kernels (:mod:`pipeline.tracking.kernels`), each in a
+   fresh interpreter: with an empty ``NUMBA_CACHE_DIR`` (compiled) and again with that cache
+   filled (loaded from disk): wall and CPU seconds of importing :mod:`pipeline.tracking`, of
+   the first frames (the first with a conflict included: both kernels and their helpers) and of
+   the next 100 frames (``--skip-cold`` skips it).
 
 Frame rates are frames per CPU-second of this single-threaded process (``time.process_time``):
 on a shared machine that is what one core delivers (``*_wall`` give wall-clock figures; on an
@@ -36,7 +41,7 @@ product of two 30-element arrays), for comparing machines and loads.
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.tracker [--frames 4000] [--peer-frames 400] [--repeats 3]
-        [--chunk 250] [--trees 30] [--detections 30] [--seed 0]
+        [--chunk 250] [--trees 30] [--detections 30] [--seed 0] [--skip-cold]
 
 The last line of stdout is one JSON object with the figures.
 """
@@ -50,6 +55,7 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -60,7 +66,15 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 from scipy.optimize import linear_sum_assignment  # noqa: E402
 
-from benchmarks import emit, exit_cleanly_on_sigterm, log, machine_info  # noqa: E402
+from benchmarks import (  # noqa: E402
+    REPO_ROOT,
+    emit,
+    exit_cleanly_on_sigterm,
+    log,
+    machine_info,
+    remove_scratch,
+    scratch_dir,
+)
 from pipeline.detectors.base import TreeDetection  # noqa: E402
 from pipeline.tracking import FieldOfView, TrackerConfig, TreeTracker, track_sequence  # noqa: E402
 
@@ -288,6 +302,52 @@ def _calibration_us() -> float:
     return best
 
 
+COLD_START = """
+import sys, time
+clocks = [(time.perf_counter(), time.process_time())]
+import numpy as np
+from pipeline.tracking import TreeTracker
+from benchmarks.tracker import scene
+clocks.append((time.perf_counter(), time.process_time()))
+poses, frames = scene(105, 30, 30, 0)
+tracker = TreeTracker()
+for k in range(5):
+    tracker.step(k, frames[k], poses[k])
+clocks.append((time.perf_counter(), time.process_time()))
+for k in range(5, 105):
+    tracker.step(k, frames[k], poses[k])
+clocks.append((time.perf_counter(), time.process_time()))
+print(*(b[i] - a[i] for a, b in zip(clocks, clocks[1:]) for i in (0, 1)))
+"""
+
+
+def cold_and_cached_start() -> dict[str, float]:
+    """Step 6 of the module docstring: seconds in two fresh interpreters sharing a new cache."""
+    scratch = scratch_dir("tracker")
+    try:
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(scratch / "numba-cache"))
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")])
+        result: dict[str, float] = {}
+        for label in ("cold", "cached"):
+            done = subprocess.run(
+                [sys.executable, "-c", COLD_START],
+                cwd=REPO_ROOT,
+                env=env,
+                capture_output=True,
+                text=True,
+                check=False,
+            )
+            if done.returncode:
+                raise SystemExit(f"{label} start failed: {done.stderr.strip()}")
+            values = [float(v) for v in done.stdout.split()]
+            for i, part in enumerate(("import", "first_5_frames", "next_100_frames")):
+                result[f"{label}_{part}_wall_s"] = round(values[2 * i], 3)
+                result[f"{label}_{part}_cpu_s"] = round(values[2 * i + 1], 3)
+        return result
+    finally:
+        remove_scratch(scratch)
+
+
 def _same(ours: Any, peer: Any) -> tuple[bool, str]:
     frames, tree_map = ours
     peer_frames, peer_map = peer
@@ -362,6 +422,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise SystemExit(2) from None
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    info = machine_info()  # the load at the start
     cfg, fov = TrackerConfig(), FieldOfView()
     calibration_before = _calibration_us()
     clean = _scenario(args, cfg, fov, 1.0)
@@ -376,10 +437,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     track_sequence(objects, poses[: args.frames], cfg, fov=fov)
     objects_fps = args.frames / (time.process_time() - c0)
     calibration = min(calibration_before, _calibration_us())
+    start = {} if args.skip_cold else cold_and_cached_start()
     fps, speedup = clean["frames_per_s"], clean["speedup"]
     return {
         "benchmark": "tracker",
-        **machine_info(),
+        **info,
+        "loadavg_1m_end": round(os.getloadavg()[0], 2),
         "threads": "OMP/MKL/OPENBLAS_NUM_THREADS=1, pinned to one CPU",
         "numpy": np.__version__,
         "scipy": metadata.version("scipy"),
@@ -391,6 +454,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "peer_frames": args.peer_frames,
         "with_misses_and_clutter": cluttered,
         "objects_frames_per_s": round(objects_fps, 1),
+        "numba_start": start,
         **{k: v for k, v in clean.items() if k not in ("frames_per_s", "speedup")},
         "target_fps": TARGET_FPS,
         "target_speedup": TARGET_SPEEDUP,
@@ -410,6 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trees", type=int, default=30, help="trees in view")
     parser.add_argument("--detections", type=int, default=30, help="detections per frame")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.add_argument("--skip-cold", action="store_true", help="skip the cold/cached starts")
     args = parser.parse_args(argv)
     if min(args.frames, args.peer_frames, args.repeats, args.trees, args.detections) < 1:
         parser.error("--frames, --peer-frames, --repeats, --trees, --detections must be >= 1")
