@@ -467,7 +467,7 @@ function pollNow() {
 
 function describeKind() {
   const kind = state.kinds.get($("launch-kind").value) || null;
-  setText($("launch-kind-help"), kind ? `Job kind ${kind.name}` : "");
+  setText($("launch-kind-help"), kind ? `${kindLabel(kind)} (job kind ${kind.name}).` : "");
   state.form.setKind(kind);
   const schema = (kind && kind.params_schema) || {};
   const names = Object.keys(schema.properties || {});

@@ -206,7 +206,10 @@ export class JobForm {
   build(path, prop, required) {
     const { schema, nullable } = unwrap(prop, this.root);
     const name = path[path.length - 1];
-    if (schema.type === "object" && schema.properties) return this.buildGroup(path, schema, nullable);
+    if (schema.type === "object" && schema.properties) {
+      // A group's help is the property's own description, not its model's docstring.
+      return this.buildGroup(path, schema, nullable, (prop && prop.description) || "");
+    }
     const id = `jf-${path.join("--")}`;
     const { label, unit } = fieldLabel(name);
     const error = el("p", { className: "field-error", attrs: { id: `${id}-error`, role: "alert" } });
@@ -303,13 +306,12 @@ export class JobForm {
     return wrap;
   }
 
-  buildGroup(path, schema, nullable) {
+  buildGroup(path, schema, nullable, description) {
     const { label } = fieldLabel(path[path.length - 1]);
     const id = `jf-${path.join("--")}`;
     const legend = el("legend", { text: label });
     const fieldset = el("fieldset", { className: "param-group", attrs: { id } }, [legend]);
     fieldset.dataset.path = path.join(".");
-    const description = schema.description ? String(schema.description).split("\n")[0] : "";
     if (description) fieldset.append(el("p", { className: "help", text: description }));
     const inner = el("div", { className: "param-grid" });
     const required = new Set(schema.required || []);

@@ -102,6 +102,26 @@ def test_lead_launches_a_job_through_the_typed_form(page: Page, page_errors: lis
     expect(page.locator("#launch-json-error")).to_contain_text("not valid JSON")
     expect(eps).to_have_value("0.2")  # fields keep the last valid parameters
 
+    # A group that may be null is off until switched on; groups nest (fuse -> refine).
+    page.select_option("#launch-kind", "labels.generate")
+    toggle = page.locator("#jf-sparsify-on")
+    expect(toggle).not_to_be_checked()
+    expect(page.locator("#jf-sparsify--n_lines")).to_be_hidden()
+    toggle.check()
+    page.fill("#jf-sparsify--n_lines", "64")
+    assert params_json(page) == {"sequence_id": seq_id, "sparsify": {"n_lines": 64}}
+    toggle.uncheck()
+    assert params_json(page) == {"sequence_id": seq_id}
+    page.select_option("#launch-kind", "map.fuse")
+    expect(page.locator("fieldset#jf-fuse fieldset#jf-fuse--refine legend")).to_have_text("Refine")
+    expect(page.locator("#jf-fuse--weighting option")).to_have_text(["uniform", "inverse_variance"])
+    page.check("#jf-fuse--refine_poses")
+    page.fill("#jf-fuse--refine--iterations", "7")
+    assert params_json(page) == {
+        "sequence_id": seq_id,
+        "fuse": {"refine_poses": True, "refine": {"iterations": 7}},
+    }
+
     # Another kind keeps the chosen sequence; a missing sequence is shown at the sequence field.
     page.select_option("#launch-kind", "storage.verify")
     expect(page.locator("#launch-sequence")).to_have_value(str(seq_id))
