@@ -86,7 +86,7 @@ def trunk_lines(
     view = np.array(rows, dtype=np.float64).reshape(len(rows), -1)
     if len(view):
         view[:, 0:3] -= offset
-    return cylinder_segments(view), segment_colors(colors, SEGMENTS_PER_TRUNK)
+    return cylinder_segments(view), segment_colors(colors, len(view), SEGMENTS_PER_TRUNK)
 
 
 class LayerControls:
@@ -124,6 +124,7 @@ class LayerControls:
             self._runs.on_update(guard(self._on_run))
             self._toggle = gui.add_checkbox("Show detections", False, disabled=not options)
             self._toggle.on_update(guard(self._on_toggle))
+            self._layer_status = gui.add_markdown(self._layer_text())
         last = max(self.replay.frame_count - 1, 0)
         with gui.add_folder("Replay"):
             self._slider = gui.add_slider(
@@ -244,6 +245,18 @@ class LayerControls:
         if self.show_detections and self.replay is not None:
             rows = self.replay.all_detections()
         self._lines(DETECTIONS_NODE, rows, DETECTION_COLOR)
+        text = self._layer_text()
+        if self._layer_status.content != text:
+            self._layer_status.content = text
+
+    def _layer_text(self) -> str:
+        r = self.replay
+        if r is None or r.run_id is None:
+            return "No detection run to show."
+        if not self.show_detections:
+            return f"Detections of run #{r.run_id} hidden."
+        count = len(r.all_detections())
+        return f"Showing {count} detections of run #{r.run_id} in {len(r.detections)} frames."
 
     def _draw_replay(self) -> None:
         scene, replay = self.client.scene, self.replay

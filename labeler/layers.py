@@ -130,17 +130,19 @@ def cylinder_segments(
     return segments.reshape(m * per, 2, 3).astype(np.float32)
 
 
-def segment_colors(per_trunk: npt.ArrayLike, segments_per_trunk: int) -> npt.NDArray[np.uint8]:
-    """Per-vertex colours (M * P, 2, 3) of ``segments_per_trunk`` segments per trunk.
+def segment_colors(
+    colors: npt.ArrayLike, trunks: int, segments_per_trunk: int
+) -> npt.NDArray[np.uint8]:
+    """Per-vertex colours (trunks * P, 2, 3) of ``segments_per_trunk`` (P) segments per trunk.
 
-    ``per_trunk`` is one RGB colour (3,) for all, or one per trunk (M, 3).
+    ``colors`` is one RGB colour (3,) for all the trunks, or one per trunk (trunks, 3).
     """
-    colors = np.asarray(per_trunk, dtype=np.uint8)
-    if colors.ndim == 1:
-        colors = colors[None]
-    if colors.ndim != 2 or colors.shape[1] != 3:
-        raise ValueError(f"colours must have shape (3,) or (M, 3), got {colors.shape}")
-    return np.repeat(colors, segments_per_trunk * 2, axis=0).reshape(-1, 2, 3)
+    arr = np.asarray(colors, dtype=np.uint8)
+    if arr.shape == (3,):
+        arr = np.broadcast_to(arr, (trunks, 3))
+    if arr.shape != (trunks, 3):
+        raise ValueError(f"colours must have shape (3,) or ({trunks}, 3), got {arr.shape}")
+    return np.repeat(arr, segments_per_trunk * 2, axis=0).reshape(-1, 2, 3)
 
 
 def track_colors(track_ids: npt.ArrayLike) -> npt.NDArray[np.uint8]:

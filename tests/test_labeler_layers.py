@@ -92,13 +92,15 @@ def test_cylinder_segments_rings_and_verticals() -> None:
 
 
 def test_segment_colors_per_trunk_and_shared() -> None:
-    shared = segment_colors(DETECTION_COLOR, 3)
-    assert shared.shape == (3, 2, 3) and np.all(shared == DETECTION_COLOR)
-    each = segment_colors([[1, 2, 3], [4, 5, 6]], 2)
+    shared = segment_colors(DETECTION_COLOR, 4, 3)
+    assert shared.shape == (12, 2, 3) and np.all(shared == DETECTION_COLOR)
+    each = segment_colors([[1, 2, 3], [4, 5, 6]], 2, 2)
     assert each.shape == (4, 2, 3)
     assert np.all(each[:2] == [1, 2, 3]) and np.all(each[2:] == [4, 5, 6])
     with pytest.raises(ValueError, match="colours"):
-        segment_colors([[1, 2]], 2)
+        segment_colors([[1, 2]], 1, 2)
+    with pytest.raises(ValueError, match="colours"):
+        segment_colors([[1, 2, 3]], 2, 2)  # one colour row for two trunks
 
 
 def test_track_colors_by_id() -> None:
@@ -148,3 +150,5 @@ def test_trunk_lines_in_view_coordinates() -> None:
     assert np.all(colors[:SEGMENTS_PER_TRUNK] == TRACK_PALETTE[3])
     assert np.all(colors[SEGMENTS_PER_TRUNK:] == TRACK_PALETTE[4])
     assert rows[0, 0] == 101.0  # not changed in place
+    one_colour = trunk_lines(rows, DETECTION_COLOR, offset)  # what viser is given: equal shapes
+    assert one_colour[0].shape == one_colour[1].shape == (2 * SEGMENTS_PER_TRUNK, 2, 3)
