@@ -340,6 +340,7 @@ function updateJobRow(refs, job) {
   refs.warning.hidden = !outcome.warning;
   const idle = { queued: "waiting for a worker", running: "started; no progress reported yet" };
   setText(refs.message, job.message || idle[job.status] || "");
+  refs.message.hidden = !refs.message.textContent || refs.message.textContent === outcome.summary;
   const error = job.error || "";
   setText(refs.errorText, error);
   refs.details.hidden = !error;

@@ -181,9 +181,10 @@ def test_results_say_what_happened(page: Page, page_errors: list[str]) -> None:
     jobs = [
         fake_job(804, "running", message="fusing frame 3 of 10"),
         fake_job(803, "running"),
-        fake_job(802, "succeeded", result={"summary": empty, "clusters": 0}),
-        fake_job(801, "succeeded", result={"summary": "3 proposed, 1 candidates"}),
+        fake_job(802, "succeeded", message=empty, result={"summary": empty, "clusters": 0}),
+        fake_job(801, "succeeded", message="done", result={"summary": "3 proposed, 1 candidates"}),
         fake_job(800, "succeeded", result={"summary": "12 frames", "warning": "2 frames empty"}),
+        fake_job(799, "succeeded", result=[1, 2]),  # not an object: nothing to summarise
     ]
 
     def serve(route: Route) -> None:
@@ -205,6 +206,7 @@ def test_results_say_what_happened(page: Page, page_errors: list[str]) -> None:
     expect(zero.locator(".badge")).to_have_text("warning")
     expect(zero.locator(".badge")).to_have_class(re.compile(r"\bbadge-warning\b"))
     expect(zero.locator(".result-summary")).to_have_text(empty)
+    expect(zero.locator(".message")).to_be_hidden()  # the same text once, not twice
     amber = zero.locator(".badge").evaluate("(node) => getComputedStyle(node).color")
     green = row(801).locator(".badge").evaluate("(node) => getComputedStyle(node).color")
     assert amber != green
@@ -213,10 +215,15 @@ def test_results_say_what_happened(page: Page, page_errors: list[str]) -> None:
     expect(fine.locator(".badge")).to_have_text("succeeded")
     expect(fine.locator(".result-summary")).to_have_text("3 proposed, 1 candidates")
     expect(fine.locator(".result-warning")).to_be_hidden()
+    expect(fine.locator(".message")).to_have_text("done")
+    expect(fine.locator(".message")).to_be_visible()
     assert fine.get_attribute("data-attention") is None
 
     warned = row(800)
     expect(warned.locator(".badge")).to_have_text("warning")
     expect(warned.locator(".result-summary")).to_have_text("12 frames")
     expect(warned.locator(".result-warning")).to_have_text("Warning: 2 frames empty")
+    plain = row(799)
+    expect(plain.locator(".badge")).to_have_text("succeeded")
+    expect(plain.locator(".result-summary")).to_be_hidden()
     assert page_errors == []
