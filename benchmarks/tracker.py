@@ -30,6 +30,12 @@ Steps:
    filled (loaded from disk): wall and CPU seconds of importing :mod:`pipeline.tracking`, of
    the first frames (the first with a conflict included: both kernels and their helpers) and of
    the next 100 frames (``--skip-cold`` skips it).
+7. With ``--old-rev REV``: the tracker of that revision (``pipeline/tracking/tracker.py`` read
+   with ``git show`` into a temporary module, the rest of the package as now) and ours in
+   ``--rounds`` interleaved rounds (the order alternates) over ``--frames`` frames of each
+   scene, after a check that both give the same tracks (ids, confirmation, matches equal;
+   states to 1e-12 m). ``ratio_new_old`` is the median over rounds of new / old frames per
+   CPU-second measured in the same round: the evidence that holds on a loaded machine.
 
 Frame rates are frames per CPU-second of this single-threaded process (``time.process_time``):
 on a shared machine that is what one core delivers (``*_wall`` give wall-clock figures; on an
@@ -42,6 +48,7 @@ Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.tracker [--frames 4000] [--peer-frames 400] [--repeats 3]
         [--chunk 250] [--trees 30] [--detections 30] [--seed 0] [--skip-cold]
+        [--old-rev ceee6ff] [--rounds 5]
 
 The last line of stdout is one JSON object with the figures.
 """
@@ -54,7 +61,9 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import importlib.util  # noqa: E402
 import math  # noqa: E402
+import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -348,6 +357,60 @@ def cold_and_cached_start() -> dict[str, float]:
         remove_scratch(scratch)
 
 
+def old_against_new(args: argparse.Namespace, cfg: TrackerConfig, fov: FieldOfView) -> Any:
+    """Step 7 of the module docstring: ours against the tracker of ``args.old_rev``."""
+    scratch = scratch_dir("tracker-old")
+    try:
+        source = subprocess.run(
+            ["git", "show", f"{args.old_rev}:pipeline/tracking/tracker.py"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if source.returncode:
+            raise SystemExit(f"git show {args.old_rev} failed: {source.stderr.strip()}")
+        path = scratch / "tracker_old.py"
+        path.write_text(source.stdout)
+        spec = importlib.util.spec_from_file_location("tracker_old", path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["tracker_old"] = module
+        spec.loader.exec_module(module)
+    finally:
+        remove_scratch(scratch)
+    result: dict[str, Any] = {"old_rev": args.old_rev}
+    for label, detect_prob in (("clean", 1.0), ("with_misses_and_clutter", 0.9)):
+        poses, frames = scene(args.frames, args.trees, args.detections, args.seed, detect_prob)
+
+        def timed(make: Any, poses: FloatArray = poses, frames: list[FloatArray] = frames) -> Any:
+            tracker = make(cfg, fov)
+            c = time.process_time()
+            out = [tracker.step(k, frames[k], poses[k]) for k in range(len(frames))]
+            return len(frames) / (time.process_time() - c), out
+
+        _, new_out = timed(TreeTracker)
+        _, old_out = timed(module.TreeTracker)
+        for k, (a, b) in enumerate(zip(new_out, old_out, strict=True)):
+            same = a.rows.shape == b.rows.shape and np.array_equal(a.rows[:, :3], b.rows[:, :3])
+            if not same or not np.allclose(a.rows, b.rows, rtol=0, atol=1e-12):
+                raise SystemExit(f"{label}: the old tracker gives other tracks at frame {k}")
+        new_fps, old_fps = [], []
+        for r in range(args.rounds):
+            makes = [TreeTracker, module.TreeTracker]
+            got = {make: timed(make)[0] for make in (makes if r % 2 == 0 else makes[::-1])}
+            new_fps.append(got[TreeTracker])
+            old_fps.append(got[module.TreeTracker])
+        ratios = [a / b for a, b in zip(new_fps, old_fps, strict=True)]
+        log(f"old {args.old_rev} against new, {label}: ratios {[round(x, 1) for x in ratios]}")
+        result[label] = {
+            "new_frames_per_s_best": round(max(new_fps), 1),
+            "old_frames_per_s_best": round(max(old_fps), 1),
+            "ratio_new_old": round(statistics.median(ratios), 1),
+        }
+    return result
+
+
 def _same(ours: Any, peer: Any) -> tuple[bool, str]:
     frames, tree_map = ours
     peer_frames, peer_map = peer
@@ -438,6 +501,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     objects_fps = args.frames / (time.process_time() - c0)
     calibration = min(calibration_before, _calibration_us())
     start = {} if args.skip_cold else cold_and_cached_start()
+    against_old = old_against_new(args, cfg, fov) if args.old_rev else {}
     fps, speedup = clean["frames_per_s"], clean["speedup"]
     return {
         "benchmark": "tracker",
@@ -455,6 +519,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "with_misses_and_clutter": cluttered,
         "objects_frames_per_s": round(objects_fps, 1),
         "numba_start": start,
+        "against_old": against_old,
         **{k: v for k, v in clean.items() if k not in ("frames_per_s", "speedup")},
         "target_fps": TARGET_FPS,
         "target_speedup": TARGET_SPEEDUP,
@@ -475,9 +540,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--detections", type=int, default=30, help="detections per frame")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
     parser.add_argument("--skip-cold", action="store_true", help="skip the cold/cached starts")
+    parser.add_argument("--old-rev", default="", help="git revision of a tracker to compare with")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds against it")
     args = parser.parse_args(argv)
-    if min(args.frames, args.peer_frames, args.repeats, args.trees, args.detections) < 1:
-        parser.error("--frames, --peer-frames, --repeats, --trees, --detections must be >= 1")
+    if min(args.frames, args.peer_frames, args.repeats, args.trees, args.detections,
+           args.rounds) < 1:  # fmt: skip
+        parser.error(
+            "--frames, --peer-frames, --repeats, --trees, --detections, --rounds must be >= 1"
+        )
     if args.chunk < 10:
         parser.error("--chunk must be >= 10")
     exit_cleanly_on_sigterm()

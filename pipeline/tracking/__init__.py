@@ -4,7 +4,8 @@ the tree map and its writers.
 * :mod:`pipeline.tracking.config`: :class:`TrackerConfig`, :class:`FieldOfView`;
 * :mod:`pipeline.tracking.kalman`: the batched filter; :mod:`pipeline.tracking.associate`: the
   gated Hungarian assignment;
-* :mod:`pipeline.tracking.tracker`: :class:`TreeTracker` (one frame at a time);
+* :mod:`pipeline.tracking.tracker`: :class:`TreeTracker` (one frame at a time), whose per-frame
+  work is compiled with numba in :mod:`pipeline.tracking.kernels`;
 * :mod:`pipeline.tracking.sequence`: :func:`track_sequence` over a whole sequence;
 * :mod:`pipeline.tracking.tree_map`, :mod:`pipeline.tracking.writers`: the map and its files.
 """

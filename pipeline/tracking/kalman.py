@@ -16,6 +16,10 @@ measurement's ``R``) are block diagonal, a ``2 x 2`` position block and a diamet
 the equations above keep every ``P`` so. The covariances are therefore *packed* as four numbers
 per track, ``[Pxx, Pxy, Pyy, Pww]`` (:data:`PACKED`), which keeps the batched arithmetic to a few
 array operations per frame; :func:`unpack` and :func:`pack` convert from and to ``3 x 3``.
+
+These functions are the reference form of the equations: :class:`~pipeline.tracking.TreeTracker`
+runs them written out per track, in the same order of operations, inside the numba kernels of
+:mod:`pipeline.tracking.kernels`.
 """
 
 from __future__ import annotations
