@@ -48,6 +48,7 @@ from labeler.replay import (
     option_run_id,
 )
 from labeler.scene import SequenceScene
+from labeler.state import RunState
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +137,7 @@ class LayerControls:
             gui.add_button("Play").on_click(guard(lambda _e: self.play()))
             gui.add_button("Pause").on_click(guard(lambda _e: self.pause()))
             self._status = gui.add_markdown(self._status_text())
+        self.scene.add_listener(self)
 
     def _load(self, run_id: int | None) -> Replay:
         return load_replay(
@@ -189,10 +191,21 @@ class LayerControls:
         self._stop.set()
 
     def close(self) -> None:
-        """The client left: stop playing."""
+        """The client left: stop playing and taking scene changes."""
         with self.lock:
             self._closed = True
         self._stop.set()
+        self.scene.remove_listener(self)
+
+    def scene_changed(self, state: RunState, *, map_changed: bool) -> None:
+        """A new clustering run moves the view's origin: redraw the layers in the new frame."""
+        if not map_changed:
+            return
+        with self.lock:
+            if self._closed:
+                return
+            self._draw_detections()
+            self._draw_replay()
 
     # -- GUI events ---------------------------------------------------------------------------------
 
