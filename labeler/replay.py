@@ -128,8 +128,8 @@ def detections_by_frame_world(
     """
     out: dict[int, FloatArray] = {}
     for index, rows in by_frame.items():
-        if not 0 <= index < len(poses):
-            raise ValueError(f"frame {index} has no camera pose ({len(poses)} poses)")
+        if not 0 <= index < len(poses) or not np.all(np.isfinite(poses[index])):
+            raise ValueError(f"frame {index} has no camera pose")
         out[int(index)] = trunks_to_world(
             np.asarray(rows, dtype=np.float64).reshape(-1, 6), poses[index]
         )
@@ -143,8 +143,8 @@ def tracks_by_frame_world(tracks: npt.ArrayLike, poses: FloatArray) -> dict[int,
     arr = arr[arr[:, _T_CONFIRMED] > 0]
     out: dict[int, FloatArray] = {}
     for index in np.unique(arr[:, _T_FRAME]).astype(np.int64):
-        if not 0 <= index < len(poses):
-            raise ValueError(f"frame {index} has no camera pose ({len(poses)} poses)")
+        if not 0 <= index < len(poses) or not np.all(np.isfinite(poses[index])):
+            raise ValueError(f"frame {index} has no camera pose")
         rows = arr[arr[:, _T_FRAME] == index]
         world = trunks_to_world(rows[:, _T_TRUNK], poses[index])
         out[int(index)] = np.column_stack([rows[:, _T_ID], world])

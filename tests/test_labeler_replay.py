@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from sqlmodel import Session, select
 
-from app.models import DetectionRun, Sequence, SequenceStatus
+from app.models import DetectionRun, Frame, Sequence, SequenceStatus
 from app.runtime import Runtime
 from app.services import tracking as tracking_service
 from app.services.errors import InvalidInput, NotFound
@@ -179,3 +179,29 @@ def test_pure_track_and_tree_map_rows() -> None:
     np.testing.assert_allclose(trees[1], [7, 1.0, 2.0, 0.05, 0.2, 4.5], atol=1e-12)  # no track
     with pytest.raises(ValueError, match="no camera pose"):
         tracks_by_frame_world(np.array([[5, 1, 1, 1, 0, 0, 0, 0.3, 5, 1]]), poses)
+
+
+def test_poses_from_the_frame_rows_when_the_store_has_none(
+    runtime: Runtime, session: Session
+) -> None:
+    """As the trajectory: without stored poses, the frames' pose rows; NaN for a frame with none."""
+    data_dir = runtime.settings.data_dir
+    sequence = scripted(session, data_dir)
+    ArrayStore(data_dir / "sequences/7").delete(POSES_KEY)
+    for k in range(FRAMES - 1):  # the last frame has no row
+        session.add(
+            Frame(sequence_id=sequence.id or 0, index=k, timestamp_s=0.1 * k,
+                  pose=pose(k).reshape(-1).tolist())
+        )  # fmt: skip
+    session.commit()
+    bare = load_replay(runtime.engine, data_dir, sequence_id=sequence.id or 0, run_id=None)
+    np.testing.assert_allclose(bare.poses[: FRAMES - 1], [pose(k) for k in range(FRAMES - 1)])
+    assert np.all(np.isnan(bare.poses[FRAMES - 1]))
+    # the run has detections on the unposed frame: refused, nothing half shown
+    with pytest.raises(
+        InvalidInput, match=f"detection run .*: frame {FRAMES - 1} has no camera pose"
+    ):
+        load_replay(
+            runtime.engine, data_dir, sequence_id=sequence.id or 0,
+            run_id=_run_id(session, sequence),
+        )  # fmt: skip
