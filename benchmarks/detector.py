@@ -268,7 +268,7 @@ def main() -> None:
         eval_folder = work / "eval"
         trained: list[tuple[str, Path, float, str, int]] = []
         if args.reuse:
-            prep_minutes = math.nan
+            prep_minutes: float | None = None
             for kind in ("bev", "pointrcnn"):
                 found_run = reused_run(work / kind)
                 if found_run is not None:
@@ -316,7 +316,7 @@ def main() -> None:
                      "camera_frames": args.eval_frames},
             "train": {"seeds": args.train_seeds, "stride": args.stride,
                       "size": [args.width, args.height], "frames_per_walk": args.frames},
-            "prep_minutes": round(prep_minutes, 1),
+            "prep_minutes": None if prep_minutes is None else round(prep_minutes, 1),
             "loadavg_1m_end": round(os.getloadavg()[0], 2), **info,
         }  # fmt: skip
         bev = next(r for r in rows if r["model"] == "bev")
