@@ -59,7 +59,8 @@ def test_train_detect_track_evaluate_commands(tmp_path: Path) -> None:
     assert len(list((tracks / "tracks").glob("*.txt"))) == 6
 
     report = tmp_path / "rep"
-    evaluated = run_cli(data, "evaluate", "held", "--model", "baseline", "--model", "cli-m",
+    # The form: several names after one --model.
+    evaluated = run_cli(data, "evaluate", "held", "--model", "baseline", "cli-m",
                         "--track", "--out", str(report))  # fmt: skip
     assert evaluated.returncode == 0, evaluated.stderr
     assert "(simulator truth)" in evaluated.stdout

@@ -125,3 +125,25 @@ def test_fsyncs_the_file_then_the_directory(
     assert Path(synced_file).parent == tmp_path and Path(synced_file).name.endswith(".tmp")
     assert replaced == str(target)
     assert Path(synced_dir) == tmp_path
+
+
+def test_non_durable_write_is_atomic_without_fsync(tmp_path: Path, monkeypatch) -> None:
+    """``durable=False`` still replaces atomically (temp + rename) but never fsyncs."""
+    import os
+
+    from pipeline.io.atomic import sync_tree, write_atomic
+
+    calls: list[int] = []
+    monkeypatch.setattr(os, "fsync", lambda fd: calls.append(fd))
+    target = tmp_path / "staged" / "a.bin"
+    write_atomic(target, b"one", durable=False)
+    write_atomic(target, b"two", durable=False)
+    assert target.read_bytes() == b"two"
+    assert calls == []
+    assert [p.name for p in target.parent.iterdir()] == ["a.bin"]
+    synced: list[bool] = []
+    monkeypatch.setattr(os, "sync", lambda: synced.append(True))
+    sync_tree(target.parent)
+    assert synced == [True]
+    with pytest.raises(ValueError, match="not a directory"):
+        sync_tree(target)

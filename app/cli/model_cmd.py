@@ -167,13 +167,28 @@ def evaluate(
     sequence: SequenceName,
     out: Annotated[Path, typer.Option("--out", help="Write report.json, CSV tables, PNG plots.")],
     models: Annotated[
-        list[str], typer.Option("--model", help="Model names or baseline (repeatable).")
+        list[str],
+        typer.Option(
+            "--model",
+            help="Model names or baseline: --model a b c, or --model a --model b.",
+        ),
     ],
+    more_models: Annotated[
+        list[str] | None,
+        typer.Argument(
+            help="Further model names after the first --model value.", show_default=False
+        ),
+    ] = None,
     with_track: Annotated[
         bool, typer.Option("--track", help="Also track each detector and score its tree map.")
     ] = False,
 ) -> None:
-    """Compare detectors (and their tree maps) with the sequence's ground truth."""
+    """Compare detectors (and their tree maps) with the sequence's ground truth.
+
+    ``--model NAME|baseline...`` takes several names: the words after the sequence that are no
+    option (``evaluate SEQ --model bev1 baseline --out DIR``) are further models.
+    """
+    models = [*models, *(more_models or [])]
     from app.jobs.executors import make_executor
     from app.services import evaluation as evaluation_service
     from app.services import sequences as sequence_service

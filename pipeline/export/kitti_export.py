@@ -53,7 +53,7 @@ from pipeline.export.manifest import (
 )
 from pipeline.export.render import png_size, render_depth_png
 from pipeline.io.arraystore import ArrayStore
-from pipeline.io.atomic import fsync_dir, write_atomic
+from pipeline.io.atomic import fsync_dir, sync_tree, write_atomic
 from pipeline.io.kitti import (
     calib_from_intrinsics,
     label_from_box,
@@ -164,7 +164,7 @@ def _export_frame(job: _FrameJob) -> tuple[int, int, int, int]:
     name = f"{job.out_id:06d}"
     out = job.training_dir
     try:
-        write_velodyne(out / "velodyne" / f"{name}.bin", sparse)
+        write_velodyne(out / "velodyne" / f"{name}.bin", sparse, durable=False)
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from exc
     c = job.calibration
@@ -176,13 +176,13 @@ def _export_frame(job: _FrameJob) -> tuple[int, int, int, int]:
     xyz = np.asarray(sparse[:, :3], dtype=np.float64)  # what Box3D.contains tests
     in_image = [(f, line) for f, line in zip(job.labels, lines, strict=True) if line is not None]
     kept = [line for f, line in in_image if np.any(f.box.contains(xyz))]
-    write_label_file(out / "label_2" / f"{name}.txt", kept)
-    write_calib_file(out / "calib" / f"{name}.txt", calib)
+    write_label_file(out / "label_2" / f"{name}.txt", kept, durable=False)
+    write_calib_file(out / "calib" / f"{name}.txt", calib, durable=False)
     image = out / "image_2" / f"{name}.png"
     if job.image_path is not None:
         shutil.copyfile(job.image_path, image)
     else:
-        write_atomic(image, render_depth_png(sparse, c))
+        write_atomic(image, render_depth_png(sparse, c), durable=False)
     rendered = int(job.image_path is None)
     return len(kept), len(lines) - len(in_image), len(in_image) - len(kept), rendered
 
@@ -317,6 +317,9 @@ def export_kitti(
         (tmp / "ImageSets" / "test.txt").write_text("", encoding="utf-8")
         text = json.dumps(manifest.to_json(), sort_keys=True, indent=2) + "\n"
         (tmp / "manifest.json").write_text(text, encoding="utf-8")
+        # The staged files were written without per-file fsyncs: one flush makes the whole tree
+        # durable before the rename publishes it.
+        sync_tree(tmp)
         os.replace(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

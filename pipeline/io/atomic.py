@@ -26,6 +26,7 @@ __all__ = [
     "ensure_dir_synced",
     "fsync_dir",
     "sha256_of",
+    "sync_tree",
     "temp_paths",
     "write_atomic",
 ]
@@ -88,7 +89,9 @@ def create_synced(path: Path) -> Iterator[BinaryIO]:
         os.fsync(f.fileno())
 
 
-def write_atomic(path: Path, content: bytes | Callable[[BinaryIO], object]) -> Path:
+def write_atomic(
+    path: Path, content: bytes | Callable[[BinaryIO], object], *, durable: bool = True
+) -> Path:
     """Write the file ``path`` atomically and durably; returns ``path``.
 
     Parameters
@@ -99,6 +102,10 @@ def write_atomic(path: Path, content: bytes | Callable[[BinaryIO], object]) -> P
     content : bytes or callable
         The file's bytes, or a function writing them to the open binary file it is handed
         (e.g. ``lambda f: np.savez(f, **arrays)``).
+    durable : bool, default=True
+        Fsync the file and its directory. ``False`` keeps the atomic rename but leaves the
+        flush to the caller: for files staged in a temporary tree that is made durable once, as
+        a whole, before it is renamed into place (:func:`sync_tree`).
 
     Notes
     -----
@@ -109,13 +116,35 @@ def write_atomic(path: Path, content: bytes | Callable[[BinaryIO], object]) -> P
     ``open(path, "wb")`` (``0o666`` less the umask).
     """
     path = Path(path)
+    if not durable:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with temp_paths(path) as (tmp,):
+            with open(tmp, "xb") as f:
+                _write_content(f, content)
+            os.replace(tmp, path)
+        return path
     ensure_dir_synced(path.parent)
     with temp_paths(path) as (tmp,):
         with create_synced(tmp) as f:
-            if isinstance(content, bytes | bytearray | memoryview):
-                f.write(content)
-            else:
-                content(f)
+            _write_content(f, content)
         os.replace(tmp, path)
     fsync_dir(path.parent)
     return path
+
+
+def _write_content(f: BinaryIO, content: bytes | Callable[[BinaryIO], object]) -> None:
+    if isinstance(content, bytes | bytearray | memoryview):
+        f.write(content)
+    else:
+        content(f)
+
+
+def sync_tree(root: Path) -> None:
+    """Make a staged tree of files written with ``durable=False`` durable before it is renamed.
+
+    One :func:`os.sync` (every dirty page of the machine is written) instead of one fsync per
+    file and directory: thousands of small files cost one flush instead of thousands.
+    """
+    if not Path(root).is_dir():
+        raise ValueError(f"{root} is not a directory")
+    os.sync()

@@ -162,10 +162,13 @@ def parse_label_line(line: str, *, where: str = "label line") -> KittiLabel:
         raise ValueError(f"{where}: {exc}: {line.strip()!r}") from exc
 
 
-def write_label_file(path: Path, labels: Iterable[KittiLabel]) -> Path:
-    """Write a ``label_2`` file, one line per label (an empty file for no objects)."""
+def write_label_file(path: Path, labels: Iterable[KittiLabel], *, durable: bool = True) -> Path:
+    """Write a ``label_2`` file, one line per label (an empty file for no objects).
+
+    ``durable=False``: no fsync, for files staged in a tree synced as a whole
+    (:func:`pipeline.io.atomic.sync_tree`)."""
     text = "".join(format_label_line(label) + "\n" for label in labels)
-    return write_atomic(Path(path), text.encode("utf-8"))
+    return write_atomic(Path(path), text.encode("utf-8"), durable=durable)
 
 
 def read_label_file(path: Path) -> list[KittiLabel]:
@@ -230,14 +233,15 @@ class KittiCalib:
         return np.asarray(cam @ self.R0_rect.T, dtype=np.float64)
 
 
-def write_calib_file(path: Path, calib: KittiCalib) -> Path:
+def write_calib_file(path: Path, calib: KittiCalib, *, durable: bool = True) -> Path:
     """Write a ``calib`` file: ``P0:`` .. ``P3:``, ``R0_rect:``, ``Tr_velo_to_cam:``,
-    ``Tr_imu_to_velo:`` lines of 12 / 9 / 12 / 12 row-major values in ``%.12e``."""
+    ``Tr_imu_to_velo:`` lines of 12 / 9 / 12 / 12 row-major values in ``%.12e``
+    (``durable`` as for :func:`write_label_file`)."""
     text = "".join(
         f"{key}: " + " ".join(f"{v:.12e}" for v in getattr(calib, key).reshape(-1)) + "\n"
         for key, _ in CALIB_KEYS
     )
-    return write_atomic(Path(path), text.encode("utf-8"))
+    return write_atomic(Path(path), text.encode("utf-8"), durable=durable)
 
 
 def read_calib_file(path: Path) -> KittiCalib:
@@ -311,17 +315,19 @@ def calib_from_intrinsics(
     )
 
 
-def write_velodyne(path: Path, points_xyzi: npt.ArrayLike) -> Path:
+def write_velodyne(path: Path, points_xyzi: npt.ArrayLike, *, durable: bool = True) -> Path:
     """Write an (N, 4) ``[x y z intensity]`` cloud as little-endian float32 (KITTI ``.bin``).
 
-    Values must be finite (drop NaN rows first); float64 input is cast to float32.
+    Values must be finite (drop NaN rows first); float64 input is cast to float32
+    (``durable`` as for :func:`write_label_file`).
     """
     pts = np.asarray(points_xyzi)
     if pts.ndim != 2 or pts.shape[1] != 4:
         raise ValueError(f"points must have shape (N, 4) [x y z intensity], got {pts.shape}")
     if not np.issubdtype(pts.dtype, np.number) or not np.all(np.isfinite(pts)):
         raise ValueError("points must be finite numbers (drop NaN rows before writing)")
-    return write_atomic(Path(path), np.ascontiguousarray(pts, dtype="<f4").tobytes())
+    data = np.ascontiguousarray(pts, dtype="<f4").tobytes()
+    return write_atomic(Path(path), data, durable=durable)
 
 
 def read_velodyne(path: Path) -> npt.NDArray[np.float32]:
