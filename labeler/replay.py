@@ -10,6 +10,7 @@ All of it is read-only: nothing here writes to the database or the store.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,6 @@ from app.models import Sequence
 from app.services import detection, sequences, tracking
 from app.services.errors import InvalidInput
 from app.services.storage import sequence_store, storage_errors
-from labeler.geometry import voxel_downsample
 from labeler.layers import trunks_to_world
 from pipeline.geometry.transforms import apply
 from pipeline.io.frames import StoredFrames
@@ -248,7 +248,8 @@ def frame_points(
     engine: Engine, data_dir: Path, *, sequence_id: int, index: int, pose: FloatArray, budget: int
 ) -> FloatArray:
     """Frame ``index``'s stored points (camera frame) in the world frame, at most ``budget`` of
-    them (voxel-thinned, :func:`labeler.geometry.voxel_downsample`); non-finite points dropped."""
+    them (every k-th point in the stored, image order: a voxel grid costs a second per 1280 x 720
+    frame on this machine, too slow for Play), then the non-finite ones (no depth) dropped."""
     with session_scope(engine) as session:
         sequence = sequences.get_sequence(session, sequence_id=sequence_id)
         if not 0 <= index < sequence.frame_count:
@@ -256,7 +257,7 @@ def frame_points(
         root = str(sequence_store(data_dir, sequence).root)
     with storage_errors():
         points = np.asarray(StoredFrames(root).points(index), dtype=np.float32).reshape(-1, 3)
+    if len(points) > budget:  # every k-th point of the image order: even over the image, O(budget)
+        points = points[:: math.ceil(len(points) / budget)]
     points = points[np.all(np.isfinite(points), axis=1)]
-    if len(points) > budget:
-        points = points[voxel_downsample(points, budget)]
     return np.asarray(apply(pose, points.astype(np.float64)), dtype=np.float64)

@@ -142,8 +142,11 @@ def test_frame_points_in_the_world_frame_thinned(runtime: Runtime, session: Sess
     sid = sequence.id or 0
     pts = frame_points(runtime.engine, data_dir, sequence_id=sid, index=2, pose=pose(2), budget=10)
     np.testing.assert_allclose(pts, [[10.0, 22.5, 1.5], [9.0, 24.5, 0.0]], atol=1e-6)
+    # budget 2: every 2nd stored point (0 and 2); budget 1: every 3rd (point 0 only)
+    two = frame_points(runtime.engine, data_dir, sequence_id=sid, index=2, pose=pose(2), budget=2)
+    np.testing.assert_allclose(two, [[10.0, 22.5, 1.5], [9.0, 24.5, 0.0]], atol=1e-6)
     one = frame_points(runtime.engine, data_dir, sequence_id=sid, index=2, pose=pose(2), budget=1)
-    assert one.shape == (1, 3)
+    np.testing.assert_allclose(one, [[10.0, 22.5, 1.5]], atol=1e-6)
     with pytest.raises(InvalidInput, match="frame 6"):
         frame_points(runtime.engine, data_dir, sequence_id=sid, index=6, pose=pose(0), budget=10)
 
