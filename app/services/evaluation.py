@@ -81,12 +81,12 @@ def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> T
     if label_set is None:
         raise InvalidInput(
             f"sequence {sequence.name!r} has no ground truth: neither the simulator's "
-            "(ground_truth/trees.csv) nor reviewed labels (run `arborist labels`)"
+            "(ground_truth/trees.csv) nor reviewed labels (generate them: the labels.generate job, or arborist labels)"
         )
     if not sequence.review_complete:
         raise InvalidInput(
             f"sequence {sequence.name!r}: its labels are not reviewed (finish the review, then "
-            "run `arborist labels` again) and it has no simulator ground truth"
+            "generate the labels again: labels.generate, or arborist labels) and it has no simulator ground truth"
         )
     with storage_errors():
         boxes = np.asarray(store.read(label_set_key(label_set.id or 0)))

@@ -89,7 +89,9 @@ def _label_inputs(
         raise InvalidInput(f"the review of {sequence.name!r} is not marked complete")
     run = latest_cluster_set(session, sequence_id=sequence_id)
     if run is None or run.id is None:
-        raise InvalidInput(f"sequence {sequence.name!r} has no cluster run; run `arborist cluster`")
+        raise InvalidInput(
+            f"sequence {sequence.name!r} has no cluster run; cluster it first (the map.cluster job, or arborist cluster on the command line)"
+        )
     if run.params.get("map_sha256") != sequence.map_params.get("sha256"):
         raise InvalidInput(
             f"the map of {sequence.name!r} changed after cluster run {run.id}; cluster it again"
@@ -346,7 +348,9 @@ def sparsify_sequence(
 def require_label_set(session: Session, *, sequence: Sequence) -> LabelSet:
     label_set = latest_label_set(session, sequence_id=sequence.id or 0)
     if label_set is None:
-        raise NotFound(f"sequence {sequence.name!r} has no labels; run `arborist labels` first")
+        raise NotFound(
+            f"sequence {sequence.name!r} has no labels; generate them first (the labels.generate job, or arborist labels)"
+        )
     return label_set
 
 
