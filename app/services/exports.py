@@ -124,7 +124,7 @@ def _check_fresh(session: Session, sequence: Sequence, label_set: LabelSet) -> N
     if last_review is not None and last_review > label_set.created_at:
         raise InvalidInput(
             f"clusters of {sequence.name!r} were reviewed after its labels were made; "
-            "run `arborist labels` again"
+            "generate them again (the labels.generate job, or arborist labels)"
         )
 
 
