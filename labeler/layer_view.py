@@ -12,8 +12,9 @@ view coordinates (``MapView.frame``), one line-segments primitive per layer:
   coloured by id (when the run was tracked); ``/replay/camera``: the camera's frustum;
   ``/replay/tree_map``: the confirmed tree map (cylinders of the mapped diameters).
 
-Play advances the slider every :data:`PLAY_PERIOD_S` on a thread of this client, stopped by
-"Pause", at the last frame, and when the client leaves (:meth:`LayerControls.close`).
+Play advances the slider every :data:`PLAY_PERIOD_S` on a thread of this client (from the first
+frame when it stands at the last), stopped by "Pause", at the last frame, and when the client
+leaves (:meth:`LayerControls.close`).
 """
 
 from __future__ import annotations
@@ -224,6 +225,10 @@ class LayerControls:
         self.set_replay(bool(self._replay_box.value))
 
     def _play(self) -> None:
+        with self.lock:
+            restart = self.replay is not None and self.frame >= self.replay.frame_count - 1
+        if restart:  # Play at the last frame starts over
+            self._slider.value = 0  # type: ignore[misc]
         while not self._stop.wait(PLAY_PERIOD_S):
             with self.lock:
                 if self._closed or self.replay is None:

@@ -4,8 +4,9 @@ The sequence: a tiny simulated walk (four 160 x 90 frames) with the synthetic pl
 ``test_review_browser`` as its map, clustered through the CLI; then, through the API as a lead
 would, a ``model.detect`` job of the DBSCAN baseline (parameters scaled down to the tiny frames,
 so that it finds trunks) and a ``map.track`` job over it. The test opens the review view, turns the
-detections layer on, moves the replay slider with the keyboard and presses Play and Pause; the
-view's own status lines tell what the server drew, and the page must raise no error.
+detections layer on, moves the replay slider with the keyboard and presses Play and Pause (twice:
+Play at the last frame starts over); the view's own status lines tell what the server drew, the
+server log must show no failed handler and the page no error.
 """
 
 from __future__ import annotations
@@ -127,6 +128,13 @@ def test_detections_layer_and_replay(
     page.get_by_role("button", name="Play", exact=True).click()
     wait_for(
         lambda: status_text(page, "Frame ").startswith(f"Frame {FRAMES - 1} /"), "the last frame"
+    )
+    page.get_by_role("button", name="Pause", exact=True).click()
+    # Play at the last frame starts over from the first.
+    page.get_by_role("button", name="Play", exact=True).click()
+    wait_for(
+        lambda: not status_text(page, "Frame ").startswith(f"Frame {FRAMES - 1} /"),
+        "the replay starting over",
     )
     page.get_by_role("button", name="Pause", exact=True).click()
     page.screenshot(path=SCREENSHOT)
