@@ -16,12 +16,12 @@ raises ``ValueError`` naming the file for anything that is not such a checkpoint
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from pipeline.io.atomic import write_atomic
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "read_checkpoint", "write_checkpoint"]
 
@@ -33,21 +33,9 @@ REQUIRED_KEYS = (
 
 
 def write_checkpoint(path: Path, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` (plus the format markers) to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``payload`` (plus the format markers) to ``path`` atomically and durably."""
     data = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **payload}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(data, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomic(Path(path), lambda handle: torch.save(data, handle))
 
 
 def read_checkpoint(path: Path, *, kind: str | None = None) -> dict[str, Any]:

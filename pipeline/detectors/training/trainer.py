@@ -46,6 +46,7 @@ from pipeline.detectors.training.checkpoint import read_checkpoint, write_checkp
 from pipeline.detectors.training.config import RESUMABLE_CHANGES, TrainConfig
 from pipeline.detectors.training.dataset import dataset_stats, load_split, read_input_preparation
 from pipeline.detectors.training.metrics import EpochMetrics, range_bin_metrics
+from pipeline.io.atomic import write_atomic
 
 __all__ = ["TrainResult", "train"]
 
@@ -156,9 +157,8 @@ def _config_dict(family_config: Any) -> dict[str, Any]:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    tmp.replace(path)
+    text = json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    write_atomic(path, text.encode("utf-8"))
 
 
 def _resume_state(out_dir: Path, config: TrainConfig) -> dict[str, Any] | None:
