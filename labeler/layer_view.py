@@ -148,7 +148,7 @@ class LayerControls:
             run_id=run_id,
         )
 
-    # -- actions (also called by tests) ---------------------------------------------------------------
+    # -- actions (the GUI handlers call them) ----------------------------------------------------------
 
     def choose_run(self, run_id: int | None) -> None:
         """Show detection run ``run_id`` (and its track run) from now on."""
