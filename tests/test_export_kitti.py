@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -18,6 +19,7 @@ from pipeline.io.kitti import calib_from_intrinsics, read_calib_file, read_label
 from pipeline.io.layout import frame_key
 from pipeline.io.sequence_records import Calibration
 from pipeline.labels import FrameLabel
+from pipeline.sparsify import SparsifyConfig
 
 CALIB = Calibration(
     fx_px=500.0, fy_px=500.0, cx_px=320.0, cy_px=240.0,
@@ -156,7 +158,8 @@ def test_export_writes_frames_labels_calib_images_and_manifest(
               "rendered_images": 3}  # fmt: skip
     assert data["totals"] == {**totals, "train_frames": 3, "val_frames": 2}
     assert data["software_version"] == "0.1.0"
-    assert data["manifest_version"] == 2
+    assert data["manifest_version"] == 3
+    assert [s["sparsify"] for s in data["sequences"]] == [None, None]  # not recorded
     assert data["conventions"]["heading"].startswith("ry = 0 on every box")
     assert data["sequences"][1]["source_frames"] == [5, 7]
     assert read_manifest(out) == manifest
@@ -316,3 +319,52 @@ def test_render_depth_toy() -> None:
     png = render_depth_png(points, CALIB)
     decoded = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
     np.testing.assert_array_equal(decoded, image)
+
+
+def test_manifest_records_each_sequence_sparsify_parameters(
+    tmp_path: Path, two: list[ExportSequence]
+) -> None:
+    a = replace(two[0], sparsify=SparsifyConfig(n_lines=64, max_range_m=15.0))
+    b = replace(two[1], sparsify=SparsifyConfig())
+    manifest = export_kitti([a, b], tmp_path / "out")
+    data = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert data["sequences"][0]["sparsify"] == {
+        "n_lines": 64, "min_elevation_deg": -35.0, "max_elevation_deg": 35.0,
+        "azimuth_fov_deg": None, "n_azimuth_bins": 512, "max_range_m": 15.0,
+    }  # fmt: skip
+    assert data["sequences"][1]["sparsify"]["n_lines"] == 128
+    back = read_manifest(tmp_path / "out")
+    assert back == manifest
+    assert [s.sparsify for s in back.sequences] == [a.sparsify, b.sparsify]
+    # Deterministic: the same inputs give the same bytes.
+    export_kitti([a, b], tmp_path / "again")
+    assert tree(tmp_path / "out") == tree(tmp_path / "again")
+    with pytest.raises(ValueError, match="sparsify must be a SparsifyConfig"):
+        replace(two[0], sparsify={"n_lines": 64})  # type: ignore[arg-type]
+
+
+def test_version_2_manifests_stay_readable_without_sparsify(
+    tmp_path: Path, two: list[ExportSequence]
+) -> None:
+    export_kitti(two, tmp_path / "out")
+    path = tmp_path / "out" / "manifest.json"
+    data = json.loads(path.read_text())
+    data["manifest_version"] = 2  # what the product wrote before version 3
+    for entry in data["sequences"]:
+        del entry["sparsify"]
+    path.write_text(json.dumps(data))
+    assert [s.sparsify for s in read_manifest(tmp_path / "out").sequences] == [None, None]
+    data["manifest_version"] = 3  # version 3 must carry the entry
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"not a readable export manifest.*sparsify"):
+        read_manifest(tmp_path / "out")
+    data["manifest_version"] = 1
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="unsupported manifest_version 1"):
+        read_manifest(tmp_path / "out")
+    data["manifest_version"] = 3
+    for entry in data["sequences"]:
+        entry["sparsify"] = {"n_lines": 0}
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="sequence 'walk_a': invalid sparsify parameters"):
+        read_manifest(tmp_path / "out")

@@ -7,7 +7,6 @@ half of a few vertical cylinders (trunks) whose boxes are the labels.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from pipeline.detectors.base import TreeDetection
 from pipeline.detectors.family import TrainingFrame
 from pipeline.detectors.training import (
     AugmentConfig,
+    InputPreparation,
     augment_frame,
     dataset_stats,
     load_split,
@@ -79,8 +79,10 @@ def make_export(
     sequences: dict[str, int] | None = None,
     val: tuple[str, ...] = ("walk_b",),
     labels: bool = True,
+    sparsify: dict[str, SparsifyConfig] | None = None,
 ) -> Path:
-    """An export at ``root / "export"``: per sequence name its frame count (default 3 and 2)."""
+    """An export at ``root / "export"``: per sequence name its frame count (default 3 and 2);
+    ``sparsify`` gives sequences their recorded sparsify parameters (default: none recorded)."""
     sequences = sequences or {"walk_a": 3, "walk_b": 2}
     exports = []
     for s, (name, n) in enumerate(sequences.items()):
@@ -92,7 +94,14 @@ def make_export(
             boxes = [FrameLabel(k, trunk_box(*t), 300) for k, t in enumerate(trunks)]
             frame_labels.append(tuple(boxes) if labels else ())
         exports.append(
-            ExportSequence(name, store.root, CALIB, tuple(range(n)), tuple(frame_labels))
+            ExportSequence(
+                name,
+                store.root,
+                CALIB,
+                tuple(range(n)),
+                tuple(frame_labels),
+                sparsify=(sparsify or {}).get(name),
+            )
         )
     out = root / "export"
     export_kitti(exports, out, ExportConfig(val_sequences=val))
@@ -136,13 +145,34 @@ def test_stats_and_input_preparation(tmp_path: Path) -> None:
     assert prep.sparsify == SparsifyConfig() and not prep.recorded
 
 
+LINES_64 = SparsifyConfig(n_lines=64, n_azimuth_bins=256)
+
+
 def test_recorded_sparsify_parameters_are_used(tmp_path: Path) -> None:
-    export = make_export(tmp_path)
-    manifest = json.loads((export / "manifest.json").read_text())
-    manifest["parameters"]["sparsify"] = {"n_lines": 64, "n_azimuth_bins": 256}
-    (export / "manifest.json").write_text(json.dumps(manifest))
+    export = make_export(tmp_path, sparsify={"walk_a": LINES_64, "walk_b": LINES_64})
     prep = read_input_preparation([export])
-    assert prep.recorded and prep.sparsify == SparsifyConfig(n_lines=64, n_azimuth_bins=256)
+    assert prep.recorded and prep.sparsify == LINES_64
+    other = make_export(tmp_path / "b", sparsify={"walk_a": LINES_64, "walk_b": LINES_64})
+    assert read_input_preparation([export, other]) == prep
+    assert InputPreparation.from_dict(prep.as_dict()) == prep
+
+
+def test_sequences_sparsified_differently_are_refused(tmp_path: Path) -> None:
+    mixed = make_export(tmp_path / "m", sparsify={"walk_a": LINES_64, "walk_b": SparsifyConfig()})
+    with pytest.raises(ValueError, match=r"'walk_a' of .* but sequence 'walk_b' .*n_lines': 128"):
+        read_input_preparation([mixed])
+    a = make_export(tmp_path / "a", sparsify={"walk_a": LINES_64, "walk_b": LINES_64})
+    b = make_export(tmp_path / "b", sparsify={"walk_a": SparsifyConfig(n_lines=32)})
+    with pytest.raises(ValueError, match="sparsified alike"):
+        read_input_preparation([a, b])
+    # An unrecorded sequence counts as the default: it disagrees with a recorded 64 lines ...
+    half = make_export(tmp_path / "h", sparsify={"walk_a": LINES_64})
+    with pytest.raises(ValueError, match=r"'walk_b' .*not recorded: the default assumed"):
+        read_input_preparation([half])
+    # ... and agrees with a recorded default, but then not everything was recorded.
+    agree = make_export(tmp_path / "g", sparsify={"walk_a": SparsifyConfig()})
+    prep = read_input_preparation([agree])
+    assert prep.sparsify == SparsifyConfig() and not prep.recorded
 
 
 def test_bad_exports_raise_clear_errors(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from app.services.storage import ProgressCallback, sequence_store, storage_error
 from pipeline.executor import Executor
 from pipeline.export.kitti_export import ExportSequence, export_kitti
 from pipeline.export.manifest import ExportConfig
+from pipeline.export.sparsify_record import read_sparsify_record
 from pipeline.io.layout import label_set_key
 from pipeline.io.sequence_records import Calibration
 from pipeline.labels import labels_from_array
@@ -173,6 +174,10 @@ def export_dataset(
         store = sequence_store(data_dir, sequence)
         with storage_errors():
             boxes = np.asarray(store.read(label_set_key(label_set.id or 0)))
+        try:
+            sparsify = read_sparsify_record(store.root)
+        except ValueError as exc:
+            raise InvalidInput(f"{exc}; sparsify {sequence.name!r} again") from exc
         n = sequence.frame_count
         exports.append(
             ExportSequence(
@@ -182,6 +187,7 @@ def export_dataset(
                 frame_indices=tuple(range(n)),
                 labels=labels_from_array(boxes, n_frames=n),
                 image_paths=_images(sequence, n),
+                sparsify=sparsify,
             )
         )
     try:

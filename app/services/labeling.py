@@ -24,6 +24,7 @@ from app.services.storage import (
 )
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.export.prepare import PinholeCamera, label_and_sparsify
+from pipeline.export.sparsify_record import clear_sparsify_record, write_sparsify_record
 from pipeline.io.arraystore import ArrayStore
 from pipeline.io.frames import StoredFrames
 from pipeline.io.layout import MAP_POINTS_KEY, POSES_KEY, label_set_key
@@ -255,9 +256,10 @@ def generate_labels_and_sparsify(
 
     Each frame is read and verified once (``pipeline.export.prepare.label_and_sparsify``); the
     label set, the sparse frames and the audit entries (``labels.generate`` and
-    ``sequence.sparsify``) are those the two separate calls record. The label checks run before
-    any frame is read. Returns the label set and the total sparse point count. On an error no
-    label set is recorded; sparse frames already rewritten stay (as after a failed
+    ``sequence.sparsify``) are those the two separate calls record, and so is the sequence's
+    sparsify record (``sparse/sparsify.json``). The label checks run before any frame is read.
+    Returns the label set and the total sparse point count. On an error no label set is
+    recorded; sparse frames already rewritten stay, without a sparsify record (as after a failed
     ``sparsify_sequence``).
     """
     config = _sparsify_config(sparsify)
@@ -268,12 +270,14 @@ def generate_labels_and_sparsify(
         fx_px=calib.get("fx"), fy_px=calib.get("fy"), cx_px=calib.get("cx"),
         cy_px=calib.get("cy"), image_width_px=calib.get("image_width"),
     )  # fmt: skip
+    clear_sparsify_record(store.root)
     with storage_errors():
         frames = label_and_sparsify(
             str(store.root), inputs.hulls, inputs.poses, label_config=inputs.config,
             sparsify_config=config, camera=camera, feet=inputs.feet, executor=executor,
             on_progress=on_progress,
         )  # fmt: skip
+    write_sparsify_record(store.root, config)
     total = int(sum(f.sparse_points for f in frames))
     label_set = _record_label_set(
         session, data_dir=data_dir, inputs=inputs, params=params,
@@ -321,7 +325,13 @@ def sparsify_sequence(
     executor: Executor | None = None,
     on_progress: ProgressCallback | None = None,
 ) -> int:
-    """Write ``sparse/NNNNNN.points`` for every frame; returns the total sparse point count."""
+    """Write ``sparse/NNNNNN.points`` for every frame; returns the total sparse point count.
+
+    The parameters used are recorded in the sequence's ``sparse/sparsify.json``
+    (:mod:`pipeline.export.sparsify_record`; the export copies them into its manifest). The
+    record is removed before the first frame is rewritten and written once every frame is: after
+    a failed pass the sequence has none.
+    """
     sequence = get_sequence(session, sequence_id=sequence_id)
     store = sequence_store(data_dir, sequence)
     config = _sparsify_config(params)
@@ -335,10 +345,12 @@ def sparsify_sequence(
         cy_px=calib.get("cy"),
         fy_px=calib.get("fy"),
     )
+    clear_sparsify_record(store.root)
     with storage_errors():
         counts = (executor or SerialExecutor()).map(
             task, list(range(sequence.frame_count)), on_progress=on_progress
         )
+    write_sparsify_record(store.root, config)
     total = int(sum(counts))
     _record_sparsify(session, sequence, params, total, actor_id)
     session.commit()

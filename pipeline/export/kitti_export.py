@@ -13,7 +13,8 @@ Layout of ``out_dir``::
     ImageSets/train.txt, val.txt   6-digit ids, sorted, one per line
     ImageSets/test.txt             empty (no testing/ split): OpenPCDet's create_kitti_infos
                                    reads it
-    manifest.json                  parameters, per-sequence counts and id ranges, totals
+    manifest.json                  parameters, per-sequence counts, id ranges and sparsify
+                                   parameters (pipeline.export.sparsify_record), totals
 
 Which boxes become label lines (the rule, recorded in the manifest's ``conventions``): a box whose
 2-D projection misses the image is dropped (``dropped_labels``); so is a box that holds no point of
@@ -64,6 +65,7 @@ from pipeline.io.kitti import (
 from pipeline.io.layout import MAX_FRAME_INDEX, frame_key
 from pipeline.io.sequence_records import Calibration
 from pipeline.labels import FrameLabel
+from pipeline.sparsify import SparsifyConfig
 
 __all__ = [
     "MANIFEST_VERSION",
@@ -96,6 +98,10 @@ class ExportSequence:
     image_paths : tuple of (Path or None), or None, default=None
         Per exported frame its left image (PNG of the calibration's size), copied to
         ``image_2``; None for none (a depth rendering of the scan is written instead).
+    sparsify : SparsifyConfig or None, default=None
+        The parameters the sequence's sparse frames were made with (the store's record,
+        :func:`~pipeline.export.sparsify_record.read_sparsify_record`), written to the manifest's
+        sequence entry; None when not recorded (the entry's ``sparsify`` is null).
     """
 
     name: str
@@ -104,12 +110,15 @@ class ExportSequence:
     frame_indices: tuple[int, ...]
     labels: tuple[tuple[FrameLabel, ...], ...]
     image_paths: tuple[Path | None, ...] | None = None
+    sparsify: SparsifyConfig | None = None
 
     def __post_init__(self) -> None:
         if not is_name(self.name):
             raise ValueError(f"sequence name must be non-empty without spaces, got {self.name!r}")
         if not isinstance(self.calibration, Calibration):
             raise ValueError(f"{self.name}: calibration must be a Calibration")
+        if self.sparsify is not None and not isinstance(self.sparsify, SparsifyConfig):
+            raise ValueError(f"{self.name}: sparsify must be a SparsifyConfig or None")
         indices = tuple(self.frame_indices)
         if not indices or len(set(indices)) != len(indices):
             raise ValueError(f"{self.name}: frame_indices must be distinct and non-empty")
@@ -255,6 +264,7 @@ def _summaries(
                 seq.frame_indices,
                 n_empty=empty,
                 n_rendered=rendered,
+                sparsify=seq.sparsify,
             )
         )
         first += n

@@ -14,6 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from pipeline.export.sparsify_record import sparsify_from_json, sparsify_to_json
+from pipeline.sparsify import SparsifyConfig
+
 __all__ = [
     "CONVENTIONS",
     "MANIFEST_VERSION",
@@ -27,8 +30,11 @@ __all__ = [
 
 #: Version 2: ``ry = 0`` on every box, boxes standing on the ground, labels only with points in
 #: the exported scan (``empty_labels``), ``image_2`` for every frame (``rendered_images``), the
-#: ``conventions`` entry.
-MANIFEST_VERSION = 2
+#: ``conventions`` entry. Version 3: every sequence entry has ``sparsify``, the
+#: :class:`~pipeline.sparsify.SparsifyConfig` its scans were made with, or null when the sequence
+#: did not record one. :func:`read_manifest` reads versions 2 (``sparsify`` None) and 3.
+MANIFEST_VERSION = 3
+_READABLE_VERSIONS = (2, 3)
 
 #: How the labels are written, recorded in every manifest (``conventions``).
 CONVENTIONS: dict[str, str] = {
@@ -116,7 +122,8 @@ class SequenceSummary:
     """What one sequence contributed: ids ``first_id .. last_id``, ``n_labels`` label lines,
     ``n_dropped`` boxes whose 2-D projection misses the image, ``n_images`` ``image_2`` copies
     of the recording's images, ``n_empty`` boxes dropped for holding no point of the exported
-    scan, ``n_rendered`` rendered ``image_2`` images."""
+    scan, ``n_rendered`` rendered ``image_2`` images, ``sparsify`` the parameters its scans were
+    sparsified with (None: not recorded)."""
 
     name: str
     split: Literal["train", "val"]
@@ -128,6 +135,7 @@ class SequenceSummary:
     source_frames: tuple[int, ...]
     n_empty: int = 0
     n_rendered: int = 0
+    sparsify: SparsifyConfig | None = None
 
     @property
     def last_id(self) -> int:
@@ -140,15 +148,20 @@ class SequenceSummary:
             "empty_labels": self.n_empty, "rendered_images": self.n_rendered,
             "first_id": f"{self.first_id:06d}", "last_id": f"{self.last_id:06d}",
             "source_frames": list(self.source_frames),
+            "sparsify": None if self.sparsify is None else sparsify_to_json(self.sparsify),
         }  # fmt: skip
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> SequenceSummary:
+    def from_json(cls, d: dict[str, Any], *, version: int = MANIFEST_VERSION) -> SequenceSummary:
+        """Read a sequence entry; version 3 requires ``sparsify`` (an object or null)."""
+        record = d["sparsify"] if version >= 3 else None
+        where = f"sequence {d['name']!r}"
+        sparsify = None if record is None else sparsify_from_json(record, where=where)
         return cls(
             name=d["name"], split=d["split"], first_id=int(d["first_id"]), n_frames=d["frames"],
             n_labels=d["labels"], n_dropped=d["dropped_labels"], n_images=d["images"],
             source_frames=tuple(d["source_frames"]), n_empty=d["empty_labels"],
-            n_rendered=d["rendered_images"],
+            n_rendered=d["rendered_images"], sparsify=sparsify,
         )  # fmt: skip
 
 
@@ -194,19 +207,20 @@ class ExportManifest:
 
 
 def read_manifest(out_dir: Path) -> ExportManifest:
-    """Read ``out_dir/manifest.json`` back into an :class:`ExportManifest`."""
+    """Read ``out_dir/manifest.json`` (version 2 or 3) back into an :class:`ExportManifest`."""
     path = Path(out_dir) / "manifest.json"
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-        if data["manifest_version"] != MANIFEST_VERSION:
-            raise ValueError(f"unsupported manifest_version {data['manifest_version']!r}")
+        version = data["manifest_version"]
+        if isinstance(version, bool) or version not in _READABLE_VERSIONS:
+            raise ValueError(f"unsupported manifest_version {version!r}")
         p = data["parameters"]
         config = ExportConfig(
             split=p["split"], val_sequences=tuple(p["val_sequences"]),
             val_fraction=p["val_fraction"], class_name=p["class_name"],
             software_version=data["software_version"],
         )  # fmt: skip
-        sequences = tuple(SequenceSummary.from_json(s) for s in data["sequences"])
+        sequences = tuple(SequenceSummary.from_json(s, version=version) for s in data["sequences"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a readable export manifest: {exc}") from exc
     return ExportManifest(Path(out_dir), config, sequences)

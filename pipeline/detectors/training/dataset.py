@@ -9,19 +9,19 @@ sequence) and ``manifest.json`` (which sequence each id belongs to). Labels beco
 
 The *input preparation* of an export is how its velodyne frames were made from dense stereo
 frames: the sparsify parameters and the camera. The camera comes from the calibration files; the
-sparsify parameters from ``manifest.json`` (``parameters.sparsify``, the keys of
-:class:`~pipeline.sparsify.SparsifyConfig`) when the export records them. An export that does not
-record them was sparsified by the product's ``frames.sparsify`` job, whose defaults are the
-paper's (``SparsifyConfig()``): that is assumed, and :attr:`InputPreparation.recorded` is False
-so callers can say so.
+sparsify parameters from ``manifest.json``: each sequence entry's ``sparsify`` (manifest version
+3, :mod:`pipeline.export.sparsify_record`). All sequences of all exports of one training run must
+agree. A sequence that does not record them (null, or a version-2 manifest) was sparsified by the
+product's ``frames.sparsify`` job before records existed, whose defaults are the paper's
+(``SparsifyConfig()``): that is assumed, and :attr:`InputPreparation.recorded` is False so
+callers can say so.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -55,8 +55,8 @@ class InputPreparation:
     fx_px, fy_px, cx_px, cy_px : float
         Intrinsics (px) of the rectified left camera (the calibration's ``P2``).
     recorded : bool
-        True when the export's manifest recorded the sparsify parameters; False when the product's
-        defaults were assumed (module docstring).
+        True when every sequence of the exports recorded its sparsify parameters; False when the
+        product's defaults were assumed for at least one (module docstring).
     """
 
     sparsify: SparsifyConfig
@@ -182,31 +182,52 @@ def load_split(export_dirs: Iterable[Path | str], split: Split) -> tuple[Trainin
     return tuple(frames)
 
 
-def _sparsify_record(export_dir: Path) -> tuple[SparsifyConfig, bool]:
-    data = json.loads((export_dir / "manifest.json").read_text(encoding="utf-8"))
-    record = data.get("parameters", {}).get("sparsify", data.get("sparsify"))
-    if record is None:
-        return SparsifyConfig(), False
-    known = {f.name for f in fields(SparsifyConfig)}
-    if not isinstance(record, dict) or set(record) - known:
-        raise ValueError(f"{export_dir}/manifest.json: unreadable sparsify parameters {record!r}")
-    return SparsifyConfig(**record), True
+def _said(where: str, config: SparsifyConfig, recorded: bool) -> str:
+    note = "" if recorded else " (not recorded: the default assumed)"
+    return f"{where} was sparsified with {asdict(config)}{note}"
+
+
+def _shared_sparsify(export_dirs: Sequence[Path]) -> tuple[SparsifyConfig, bool]:
+    """The one sparsify configuration of every sequence of the exports, and whether all recorded
+    it; ``ValueError`` naming two sequences that disagree (an unrecorded one counts as the
+    default)."""
+    first: tuple[str, SparsifyConfig, bool] | None = None
+    recorded_all = True
+    for path in export_dirs:
+        for seq in read_manifest(path).sequences:
+            config = SparsifyConfig() if seq.sparsify is None else seq.sparsify
+            recorded_all = recorded_all and seq.sparsify is not None
+            where = f"sequence {seq.name!r} of {path}"
+            if first is None:
+                first = (where, config, seq.sparsify is not None)
+            elif config != first[1]:
+                raise ValueError(
+                    f"{_said(*first)} but {_said(where, config, seq.sparsify is not None)}; train "
+                    "one model on sequences sparsified alike (sparsify them again with the same "
+                    "parameters and export again)"
+                )
+    if first is None:
+        raise ValueError(f"the manifests of {', '.join(map(str, export_dirs))} list no sequences")
+    return first[1], recorded_all
 
 
 def read_input_preparation(export_dirs: Sequence[Path | str]) -> InputPreparation:
     """The input preparation shared by all ``export_dirs`` (module docstring).
 
-    Raises ``ValueError`` when the exports disagree (one model, one input preparation) or have
-    no calibration file.
+    Raises ``ValueError`` when the exports' sequences disagree on the sparsify parameters or the
+    exports on the camera (one model, one input preparation), or an export has no calibration
+    file.
     """
     found: list[InputPreparation] = []
-    for export_dir in export_dirs:
-        path = _check_export(Path(export_dir))
+    paths = [_check_export(Path(d)) for d in export_dirs]
+    if not paths:
+        raise ValueError("no export folders given")
+    sparsify, recorded = _shared_sparsify(paths)
+    for path in paths:
         calibs = sorted((path / "training" / "calib").glob("*.txt"))
         if not calibs:
             raise ValueError(f"{path}: no calibration files in training/calib")
         p2 = read_calib_file(calibs[0]).P2
-        sparsify, recorded = _sparsify_record(path)
         found.append(
             InputPreparation(
                 sparsify,
@@ -217,14 +238,12 @@ def read_input_preparation(export_dirs: Sequence[Path | str]) -> InputPreparatio
                 recorded,
             )
         )
-    if not found:
-        raise ValueError("no export folders given")
     first = found[0]
-    for other, where in zip(found[1:], list(export_dirs)[1:], strict=True):
-        if other.sparsify != first.sparsify or not math.isclose(other.fx_px, first.fx_px):
+    for other, where in zip(found[1:], paths[1:], strict=True):
+        if not math.isclose(other.fx_px, first.fx_px):
             raise ValueError(
-                f"{where} was prepared differently (sparsify or camera) from {export_dirs[0]}; "
-                "train one model on exports of one input preparation"
+                f"{where} was prepared with another camera (fx {other.fx_px} px) than "
+                f"{paths[0]} (fx {first.fx_px} px); train one model on exports of one camera"
             )
     return first
 
