@@ -151,11 +151,29 @@ def cluster(
     min_cluster_points: Annotated[
         int, typer.Option(help="Proposed-tree threshold.")
     ] = opt.CLUSTER_MIN_CLUSTER_POINTS,
+    from_tree_map: Annotated[
+        bool,
+        typer.Option(
+            "--from-tree-map",
+            help="Propose the trees of a track run's tree map instead of DBSCAN clusters: each "
+            "mapped trunk's map points within its circle (the DBSCAN options are not used).",
+        ),
+    ] = False,
+    track_run: Annotated[
+        int | None,
+        typer.Option("--track-run", help="With --from-tree-map: the track run (default: latest)."),
+    ] = None,
+    margin_m: Annotated[
+        float,
+        typer.Option(help="With --from-tree-map: added to each trunk's radius, metres."),
+    ] = 0.1,
 ) -> None:
     """Remove the ground and cluster the map into a new run (review work carries over)."""
     from app.services import clustering as clustering_service
     from app.services import sequences as sequence_service
 
+    if track_run is not None and not from_tree_map:
+        fail("--track-run needs --from-tree-map", code=2)
     cluster_params = build_params(
         clustering_service.ClusterParams,
         ground=ground.value,
@@ -163,21 +181,32 @@ def cluster(
         min_samples=min_samples,
         min_cluster_points=min_cluster_points,
     )
+    seed_params = build_params(
+        clustering_service.SeedParams, {"margin_m": "--margin-m"},
+        ground=ground.value, margin_m=margin_m,
+    )  # fmt: skip
     with _session() as (runtime, session):
         sequence = sequence_service.get_sequence_by_name(session, name=name)
-        run = clustering_service.cluster_sequence(
-            session,
-            data_dir=runtime.settings.data_dir,
-            sequence_id=sequence.id or 0,
-            params=cluster_params,
-            actor_id=None,
-        )
+        if from_tree_map:
+            run = clustering_service.cluster_from_tree_map(
+                session, data_dir=runtime.settings.data_dir, sequence_id=sequence.id or 0,
+                track_run_id=track_run, params=seed_params, actor_id=None,
+            )  # fmt: skip
+        else:
+            run = clustering_service.cluster_sequence(
+                session,
+                data_dir=runtime.settings.data_dir,
+                sequence_id=sequence.id or 0,
+                params=cluster_params,
+                actor_id=None,
+            )
         clusters = clustering_service.list_clusters(session, cluster_set_id=run.id or 0)
     by_status: dict[str, int] = {}
     for c in clusters:
         by_status[str(c.status)] = by_status.get(str(c.status), 0) + 1
     summary = ", ".join(f"{n} {s}" for s, n in sorted(by_status.items())) or "no clusters"
-    typer.echo(f"cluster run {run.id} of {name}: {summary}")
+    source = f" from the {run.params['source']}" if from_tree_map else ""
+    typer.echo(f"cluster run {run.id} of {name}{source}: {summary}")
 
 
 def review(

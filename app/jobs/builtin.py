@@ -28,7 +28,7 @@ class IngestParams(BaseModel):
 
 def register_builtin() -> None:
     """Register every built-in kind (idempotent)."""
-    from app.services.clustering import ClusterJobParams
+    from app.services.clustering import ClusterJobParams, SeedJobParams
     from app.services.detection import BaselineJobParams
     from app.services.exports import ExportParams
     from app.services.labeling import LabelJobParams, SparsifyJobParams
@@ -107,6 +107,16 @@ def register_builtin() -> None:
         )
     )
     _register_learning_kinds()
+    register(
+        JobKind(
+            name="map.seed_review",
+            params_model=SeedJobParams,
+            handler="app.jobs.handlers.pipeline:seed_review",
+            required_role=Role.lead,
+            description="Propose the trees of a tree map (latest or given track run) as a new "
+            "clustering run, for the reviewer to correct.",
+        )
+    )
 
 
 def _register_learning_kinds() -> None:

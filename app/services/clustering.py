@@ -7,6 +7,10 @@ why nothing was.
 A new run never touches an earlier run. Decisions made on the previous run (accepted, deleted, or
 drawn by hand) are carried to the new run's matching clusters (same tree: their footprints overlap),
 and hand-drawn clusters without a match are re-created from the new map's points inside their box.
+
+:func:`cluster_from_tree_map` makes a run (``algorithm="tree_map"``) whose proposed clusters are the
+trees of a track run's tree map (:mod:`pipeline.cluster.seed`), marked with their source in
+``params["source"]`` ("tree map of track run N, model X"); review work carries over the same way.
 """
 
 from __future__ import annotations
@@ -19,15 +23,17 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
-from app.models import Cluster, ClusterSet, ClusterSource, ClusterStatus
+from app.models import Cluster, ClusterSet, ClusterSource, ClusterStatus, Sequence, TrackRun
 from app.services import audit
 from app.services.errors import InvalidInput, NotFound
 from app.services.sequences import get_sequence
 from app.services.storage import sequence_store, storage_errors
-from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map
+from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map, remove_ground
+from pipeline.cluster.seed import SeedConfig, SeededTree, clusters_from_tree_map
 from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.ground.ransac import RansacConfig
 from pipeline.ground.terrain import TerrainConfig
+from pipeline.io.arraystore import ArrayStore
 from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
 
 REVIEWED = (ClusterStatus.accepted, ClusterStatus.deleted)
@@ -142,7 +148,28 @@ def cluster_sequence(
     if cluster_set.id is None:
         raise RuntimeError("cluster set without id")
     rows = [_row(cluster_set.id, s.label, s, result) for s in result.clusters]
-    carried = _carry_over(session, previous, rows, points, labels, result, cluster_set.id)
+    carried = _carry_over(session, previous, rows, points, labels, result.ground, cluster_set.id)
+    return _store_run(
+        session, store=store, cluster_set=cluster_set, rows=rows, labels=labels,
+        ground=result.ground, audit_extra=carried, actor_id=actor_id,
+    )  # fmt: skip
+
+
+def _store_run(
+    session: Session,
+    *,
+    store: ArrayStore,
+    cluster_set: ClusterSet,
+    rows: list[Cluster],
+    labels: npt.NDArray[np.int32],
+    ground: npt.NDArray[np.bool_],
+    audit_extra: dict[str, Any],
+    actor_id: int | None,
+) -> ClusterSet:
+    """Add the run's rows, write its labels and ground, audit and commit; on any failure roll
+    back and delete what was written."""
+    if cluster_set.id is None:
+        raise RuntimeError("cluster set without id")
     cluster_set.cluster_count = len(rows)
     for row in rows:
         session.add(row)
@@ -151,7 +178,7 @@ def cluster_sequence(
         with storage_errors():
             for key, array in (
                 (clusterset_labels_key(cluster_set.id), labels),
-                (clusterset_ground_key(cluster_set.id), result.ground),
+                (clusterset_ground_key(cluster_set.id), ground),
             ):
                 store.write(key, array)
                 written.append(key)
@@ -162,11 +189,11 @@ def cluster_sequence(
             object_type="cluster_set",
             object_id=cluster_set.id,
             after={
-                "sequence_id": sequence_id,
+                "sequence_id": cluster_set.sequence_id,
                 "proposed": sum(r.status == ClusterStatus.proposed for r in rows),
                 "candidates": sum(r.status == ClusterStatus.candidate for r in rows),
                 "summary": cluster_set.params["summary"],
-                **carried,
+                **audit_extra,
             },
         )
         session.commit()
@@ -220,7 +247,7 @@ def _carry_over(
     rows: list[Cluster],
     points: npt.NDArray[np.float64],
     labels: npt.NDArray[np.int32],
-    result: ClusteringResult,
+    ground: npt.NDArray[np.bool_],
     cluster_set_id: int,
 ) -> dict[str, int]:
     """Copy review decisions of ``previous`` onto ``rows`` (in place); re-create drawn clusters."""
@@ -246,7 +273,7 @@ def _carry_over(
             _inherit(rows[best], o)
             counts["carried"] += 1
         elif o.source == ClusterSource.manual:
-            row = _redraw(o, points, labels, result, cluster_set_id, next_label)
+            row = _redraw(o, points, labels, ground, cluster_set_id, next_label)
             if row is None:
                 counts["unmatched"] += 1
                 continue
@@ -270,11 +297,11 @@ def _redraw(
     old: Cluster,
     points: npt.NDArray[np.float64],
     labels: npt.NDArray[np.int32],
-    result: ClusteringResult,
+    ground: npt.NDArray[np.bool_],
     cluster_set_id: int,
     label: int,
 ) -> Cluster | None:
-    inside = _box(old).contains(points) & ~result.ground & (labels < 0)
+    inside = _box(old).contains(points) & ~ground & (labels < 0)
     if not np.any(inside):
         return None
     labels[inside] = label
@@ -309,3 +336,150 @@ def list_cluster_sets(session: Session, *, sequence_id: int) -> list[ClusterSet]
             .order_by(col(ClusterSet.id))
         )
     )
+
+
+class SeedParams(BaseModel):
+    """Typed parameters of a run seeded by a tree map (:class:`pipeline.cluster.seed.SeedConfig`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    ground: Literal["ransac", "terrain"] = "ransac"
+    margin_m: float = Field(default=0.1, ge=0, description="Added to each trunk's radius, m.")
+    min_height_m: float = Field(default=0.0, description="Lowest height above the ground, m.")
+    max_height_m: float | None = Field(default=None, description="Highest; None: no limit, m.")
+    min_points: int = Field(default=50, ge=1, description="Trees with fewer points are skipped.")
+
+    def to_config(self) -> SeedConfig:
+        try:
+            return SeedConfig(
+                margin_m=self.margin_m, min_height_m=self.min_height_m,
+                max_height_m=self.max_height_m, min_points=self.min_points,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from exc
+
+
+class SeedJobParams(BaseModel):
+    """Typed parameters of ``map.seed_review``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sequence_id: int = Field(ge=1)
+    track_run_id: int | None = Field(default=None, ge=1, description="Default: the latest.")
+    seed: SeedParams = Field(default_factory=SeedParams)
+
+
+def _track_run(session: Session, *, sequence: Sequence, track_run_id: int | None) -> TrackRun:
+    if track_run_id is None:
+        run = session.exec(
+            select(TrackRun)
+            .where(TrackRun.sequence_id == sequence.id)
+            .order_by(col(TrackRun.id).desc())
+            .limit(1)
+        ).first()
+        if run is None:
+            raise InvalidInput(
+                f"sequence {sequence.name!r} has no track run; run `arborist track "
+                f"{sequence.name} --model NAME` first"
+            )
+        return run
+    run = session.get(TrackRun, track_run_id)
+    if run is None:
+        raise NotFound(f"track run {track_run_id} not found")
+    if run.sequence_id != sequence.id:
+        raise InvalidInput(f"track run {track_run_id} is not of sequence {sequence.name!r}")
+    return run
+
+
+def cluster_from_tree_map(
+    session: Session,
+    *,
+    data_dir: Path,
+    sequence_id: int,
+    track_run_id: int | None = None,
+    params: SeedParams | None = None,
+    actor_id: int | None,
+    job_id: int | None = None,
+) -> ClusterSet:
+    """A new run whose proposed clusters are the trees of a track run's tree map. Commits.
+
+    Each mapped tree becomes a proposed cluster (source ``model``) of the map's points within its
+    trunk circle and height range (:func:`pipeline.cluster.seed.clusters_from_tree_map`), so a
+    reviewer only corrects; the run's ``params["source"]`` names the track run and its model.
+    ``track_run_id`` defaults to the sequence's latest track run. Review work of the previous run
+    carries over as for :func:`cluster_sequence`.
+    """
+    params = params or SeedParams()
+    config = params.to_config()
+    sequence = get_sequence(session, sequence_id=sequence_id)
+    if sequence.map_point_count == 0:
+        raise InvalidInput(f"sequence {sequence.name!r} has no map yet; run `arborist fuse` first")
+    track_run = _track_run(session, sequence=sequence, track_run_id=track_run_id)
+    store = sequence_store(data_dir, sequence)
+    with storage_errors():
+        points = np.asarray(store.read(MAP_POINTS_KEY), dtype=np.float64)
+        tree_map = np.asarray(store.read(track_run.tree_map_key), dtype=np.float64)
+    try:
+        ground = remove_ground(points, ClusterParams(ground=params.ground).to_config())
+        heights = points[:, 2] - ground.height(points[:, :2])
+        seeded = clusters_from_tree_map(
+            points, ground=ground.mask, height_m=heights, tree_map=tree_map, config=config
+        )
+    except ValueError as exc:
+        raise InvalidInput(
+            f"seeding {sequence.name!r} from track run {track_run.id}: {exc}"
+        ) from exc
+    source = f"tree map of track run {track_run.id}, model {track_run.detector}"
+    previous = latest_cluster_set(session, sequence_id=sequence_id)
+    cluster_set = ClusterSet(
+        sequence_id=sequence_id,
+        algorithm="tree_map",
+        params={
+            **params.model_dump(),
+            "source": source,
+            "track_run_id": track_run.id,
+            "detector": track_run.detector,
+            "tree_ids": [t.tree_id for t in seeded.trees],  # by label
+            "skipped_tree_ids": list(seeded.skipped_tree_ids),
+            "map_sha256": sequence.map_params.get("sha256"),
+            "ground_used": ground.method,
+            "summary": f"{seeded.summary()} ({source}; ground: {ground.method})",
+        },
+        parent_id=previous.id if previous else None,
+        job_id=job_id,
+        created_by_id=actor_id,
+    )
+    session.add(cluster_set)
+    session.flush()
+    if cluster_set.id is None:
+        raise RuntimeError("cluster set without id")
+    by_id = {int(row[0]): row for row in tree_map}
+    base_z = ground.height(tree_map[:, 1:3]) if len(tree_map) else np.zeros(0)
+    base_by_id = dict(zip(by_id, (float(z) for z in base_z), strict=True))
+    rows = [_seeded_row(cluster_set.id, t, by_id[t.tree_id], base_by_id[t.tree_id])
+            for t in seeded.trees]  # fmt: skip
+    labels = seeded.labels.copy()
+    carried = _carry_over(session, previous, rows, points, labels, ground.mask, cluster_set.id)
+    return _store_run(
+        session, store=store, cluster_set=cluster_set, rows=rows, labels=labels,
+        ground=ground.mask, audit_extra={"source": source, **carried}, actor_id=actor_id,
+    )  # fmt: skip
+
+
+def _seeded_row(cluster_set_id: int, tree: SeededTree, row: Any, base_z_m: float) -> Cluster:
+    box = tree.box
+    return Cluster(
+        cluster_set_id=cluster_set_id,
+        label=tree.label,
+        status=ClusterStatus.proposed,
+        run_status=ClusterStatus.proposed,
+        source=ClusterSource.model,
+        box_cx=box.x, box_cy=box.y, box_cz=box.z,
+        box_dx=box.dx, box_dy=box.dy, box_dz=box.dz, box_yaw=box.yaw,
+        point_count=tree.point_count,
+        diameter_m=float(row[3]),
+        height_m=box.dz,
+        trunk_x_m=float(row[1]),
+        trunk_y_m=float(row[2]),
+        base_z_m=base_z_m,
+    )  # fmt: skip

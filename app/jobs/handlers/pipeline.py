@@ -65,6 +65,24 @@ def cluster(ctx: JobContext, params: clustering_service.ClusterJobParams) -> dic
     }
 
 
+def seed_review(ctx: JobContext, params: clustering_service.SeedJobParams) -> dict[str, Any]:
+    """``map.seed_review``: a new clustering run proposing the trees of a tree map."""
+    ctx.progress(0.05, "cutting the mapped trees out of the map", force=True)
+    with session_scope(ctx.engine) as session:
+        run = clustering_service.cluster_from_tree_map(
+            session, data_dir=ctx.settings.data_dir, sequence_id=params.sequence_id,
+            track_run_id=params.track_run_id, params=params.seed, actor_id=None,
+            job_id=ctx.job_id,
+        )  # fmt: skip
+    return {
+        "cluster_set_id": run.id,
+        "clusters": run.cluster_count,
+        "track_run_id": run.params.get("track_run_id"),
+        "source": run.params.get("source"),
+        "summary": run.params.get("summary"),
+    }
+
+
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
     """``labels.generate``; with ``sparsify`` set, the sparse frames too, in the same pass."""
     extra: dict[str, Any] = {}
