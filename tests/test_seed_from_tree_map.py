@@ -15,7 +15,7 @@ from app.runtime import Runtime
 from app.services import clustering as clustering_service
 from app.services import jobs as job_service
 from app.services import tracking as tracking_service
-from app.services.errors import InvalidInput
+from app.services.errors import InvalidInput, NotFound
 from app.settings import get_settings
 from pipeline.cluster.seed import SeedConfig, clusters_from_tree_map
 from pipeline.io.arraystore import ArrayStore
@@ -162,6 +162,19 @@ def test_service_proposes_each_mapped_tree_with_its_source(
         members = points[labels == c.label]
         assert np.all(np.hypot(members[:, 0] - x, members[:, 1] - y) <= d / 2 + 1e-9)
     assert int(np.sum(labels >= 0)) == 2 * 25 * 24  # the bush is nobody's
+
+    bad = clustering_service.SeedParams(min_height_m=2.0, max_height_m=1.0)
+    with pytest.raises(InvalidInput, match="max_height_m must be above"):
+        clustering_service.cluster_from_tree_map(
+            session, data_dir=data_dir, sequence_id=seq_id, params=bad, actor_id=None
+        )
+    with pytest.raises(NotFound, match="track run 99 not found"):
+        clustering_service.cluster_from_tree_map(
+            session, data_dir=data_dir, sequence_id=seq_id, track_run_id=99, actor_id=None
+        )
+    assert [r.id for r in clustering_service.list_cluster_sets(session, sequence_id=seq_id)] == [
+        run.id
+    ]
 
 
 def test_cli_flag_and_job_kind(
