@@ -12,6 +12,8 @@ Layout::
                                      organized or N x 3, NaN = no depth
         frames/NNNNNN.colors.npy     optional uint8 colours, same leading shape
         sparse/NNNNNN.points.npy     128-line sparsified frame, float32 N x 4 (x y z intensity)
+    sparse/sparsify.json         SparsifyConfig the sparse frames were made with (not an array key;
+                                 pipeline.export.sparsify_record)
         map/points.npy               fused global map, float32 N x 3 (world frame)
         map/colors.npy               optional uint8 N x 3
         clustersets/<id>/ground.npy  bool N, ground mask of the map used by that run
