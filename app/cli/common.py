@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any, NoReturn
 import typer
 
 if TYPE_CHECKING:
+    from sqlmodel import Session
+
     from app.runtime import Runtime
     from app.settings import Settings
 
@@ -146,3 +148,34 @@ def table(headers: list[str], rows: list[list[object]], right: set[int] | None =
 
     rule = ["-" * w for w in widths]
     return "\n".join([line(headers), line(rule), *(line(r) for r in cells)])
+
+
+@contextmanager
+def cli_session() -> Iterator[tuple[Runtime, Session]]:
+    """The runtime and a database session for one command; domain errors as one sentence."""
+    from app.db.engine import session_scope
+
+    runtime = open_runtime()
+    try:
+        with domain_errors(), session_scope(runtime.engine) as session:
+            yield runtime, session
+    finally:
+        runtime.close()
+
+
+@contextmanager
+def progress_bar(desc: str, *, leave: bool = True) -> Iterator[Callable[[int, int], None]]:
+    """A ``(done, total)`` progress callback drawing a tqdm bar labelled ``desc`` (on a terminal)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, unit="frame", desc=desc, disable=None, leave=leave)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield progress
+    finally:
+        bar.close()

@@ -8,9 +8,7 @@ import socket
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from tqdm import tqdm
-
-from app.cli.common import open_runtime
+from app.cli.common import open_runtime, progress_bar
 from app.db.engine import session_scope
 from app.jobs.executors import make_executor
 from app.models import Role, UserCreate, UserUpdate
@@ -65,17 +63,8 @@ def check_port_free(host: str, port: int) -> None:
 def _phase_bar(say: Callable[[str], None], desc: str) -> Iterator[ProgressCallback]:
     """Say ``desc`` and show a progress bar (on a terminal) for the frames of that phase."""
     say(f"{desc}...")
-    bar = tqdm(total=0, unit="frame", desc=f"  {desc}", disable=None, leave=False)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    try:
+    with progress_bar(f"  {desc}", leave=False) as progress:
         yield progress
-    finally:
-        bar.close()
 
 
 def prepare_admin(runtime: Runtime) -> tuple[str, str]:

@@ -6,34 +6,19 @@ The services (and through them PyTorch, SciPy, SQLAlchemy) are imported inside e
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal
 
 import typer
 
-from app.cli.common import build_params, domain_errors, open_runtime
+from app.cli.common import build_params, cli_session
 
 if TYPE_CHECKING:
-    from sqlmodel import Session
-
-    from app.runtime import Runtime
+    pass
 
 SequenceName = Annotated[str, typer.Argument(help="Sequence name.")]
 ModelName = Annotated[str, typer.Option("--model", help="A trained model's name, or baseline.")]
-
-
-@contextmanager
-def _session() -> Iterator[tuple[Runtime, Session]]:
-    from app.db.engine import session_scope
-
-    runtime = open_runtime()
-    try:
-        with domain_errors(), session_scope(runtime.engine) as session:
-            yield runtime, session
-    finally:
-        runtime.close()
 
 
 def _bar(total_label: str) -> Callable[[int, int], None]:
@@ -72,7 +57,7 @@ def train(
     def progress(fraction: float, message: str) -> None:
         typer.echo(f"{name}: {message} ({fraction:.0%})", err=True)
 
-    with _session() as (runtime, session):
+    with cli_session() as (runtime, session):
         roots = runtime.settings.allowed_export_roots
         existing = model_service.get_model_by_name(session, name=name, missing_ok=True)
         if existing is None:
@@ -110,7 +95,7 @@ def detect(
     from app.services import detection as detection_service
     from app.services import sequences as sequence_service
 
-    with _session() as (runtime, session):
+    with cli_session() as (runtime, session):
         data_dir = runtime.settings.data_dir
         seq = sequence_service.get_sequence_by_name(session, name=sequence)
         executor = make_executor(runtime.settings)
@@ -146,7 +131,7 @@ def track(
     from app.services import sequences as sequence_service
     from app.services import tracking as tracking_service
 
-    with _session() as (runtime, session):
+    with cli_session() as (runtime, session):
         data_dir = runtime.settings.data_dir
         seq = sequence_service.get_sequence_by_name(session, name=sequence)
         executor = make_executor(runtime.settings)
@@ -193,7 +178,7 @@ def evaluate(
     from app.services import evaluation as evaluation_service
     from app.services import sequences as sequence_service
 
-    with _session() as (runtime, session):
+    with cli_session() as (runtime, session):
         seq = sequence_service.get_sequence_by_name(session, name=sequence)
         executor = make_executor(runtime.settings)
         try:

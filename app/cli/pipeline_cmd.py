@@ -14,7 +14,12 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 import typer
 
 from app.cli import options as opt
-from app.cli.common import build_params, domain_errors, fail, open_runtime
+from app.cli.common import (
+    build_params,
+    cli_session,
+    fail,
+    progress_bar,
+)
 
 if TYPE_CHECKING:
     from sqlmodel import Session
@@ -29,41 +34,12 @@ T = TypeVar("T")
 
 
 @contextmanager
-def _session() -> Iterator[tuple[Runtime, Session]]:
-    from app.db.engine import session_scope
-
-    runtime = open_runtime()
-    try:
-        with domain_errors(), session_scope(runtime.engine) as session:
-            yield runtime, session
-    finally:
-        runtime.close()
-
-
-@contextmanager
-def _bar(desc: str) -> Iterator[ProgressCallback]:
-    from tqdm import tqdm
-
-    bar = tqdm(total=0, unit="frame", desc=desc, disable=None)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    try:
-        yield progress
-    finally:
-        bar.close()
-
-
-@contextmanager
 def _stage(desc: str) -> Iterator[tuple[Runtime, Session, Executor, ProgressCallback]]:
     """A stage run from the command line: runtime, session, the settings' executor (closed
     afterwards) and a progress bar labelled ``desc``."""
     from app.jobs.executors import make_executor
 
-    with _session() as (runtime, session), _bar(desc) as progress:
+    with cli_session() as (runtime, session), progress_bar(desc) as progress:
         executor = make_executor(runtime.settings)
         try:
             yield runtime, session, executor, progress
@@ -185,7 +161,7 @@ def cluster(
         clustering_service.SeedParams, {"margin_m": "--margin-m"},
         ground=ground.value, margin_m=margin_m,
     )  # fmt: skip
-    with _session() as (runtime, session):
+    with cli_session() as (runtime, session):
         sequence = sequence_service.get_sequence_by_name(session, name=name)
         if from_tree_map:
             run = clustering_service.cluster_from_tree_map(
@@ -222,7 +198,7 @@ def review(
     from app.services import review as review_service
     from app.services import sequences as sequence_service
 
-    with _session() as (_runtime, session):
+    with cli_session() as (_runtime, session):
         sequence = sequence_service.get_sequence_by_name(session, name=name)
         run = clustering_service.latest_cluster_set(session, sequence_id=sequence.id or 0)
         if run is None or run.id is None:
