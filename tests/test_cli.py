@@ -197,7 +197,7 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
     steps = [
         (("ingest", str(out), "--name", "w"), "20 frames"),
         (("fuse", "w", "--max-range-m", "6"), "map of w:"),
-        (("cluster", "w", "--min-cluster-points", "300"), "proposed"),
+        (("cluster", "w", "--min-cluster-points", "300"), "candidates (ground: ransac"),
         (("review", "w", "--accept-proposed"), "accepted"),
         (("labels", "w"), "boxes in"),
         (("sparsify", "w"), "sparsified w"),

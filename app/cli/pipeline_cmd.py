@@ -183,6 +183,8 @@ def cluster(
     summary = ", ".join(f"{n} {s}" for s, n in sorted(by_status.items())) or "no clusters"
     source = f" from the {run.params['source']}" if from_tree_map else ""
     typer.echo(f"cluster run {run.id} of {name}{source}: {summary}")
+    if run.params.get("summary"):  # what the run found, or why it proposed nothing
+        typer.echo(str(run.params["summary"]))
 
 
 def review(
