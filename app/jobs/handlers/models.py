@@ -7,7 +7,7 @@ from typing import Any
 
 from app.db.engine import session_scope
 from app.jobs.context import JobCancelled, JobContext
-from app.jobs.executors import executor_scope
+from app.jobs.handlers.stage import stage
 from app.services import detection as detection_service
 from app.services import evaluation as evaluation_service
 from app.services import model_runs as model_service
@@ -52,7 +52,7 @@ def _has_checkpoint(ctx: JobContext, params: model_service.TrainSpec) -> bool:
 
 
 def detect(ctx: JobContext, params: detection_service.DetectJobParams) -> dict[str, Any]:
-    with executor_scope(ctx.settings) as executor, session_scope(ctx.engine) as session:
+    with stage(ctx, end=0.99) as (session, executor, progress):
         run = detection_service.detect(
             session,
             data_dir=ctx.settings.data_dir,
@@ -62,7 +62,7 @@ def detect(ctx: JobContext, params: detection_service.DetectJobParams) -> dict[s
             baseline=params.baseline,
             actor_id=None,
             executor=executor,
-            on_progress=ctx.progress_callback(0.0, 0.99),
+            on_progress=progress,
             job_id=ctx.job_id,
         )
         return {
@@ -73,7 +73,7 @@ def detect(ctx: JobContext, params: detection_service.DetectJobParams) -> dict[s
 
 
 def track(ctx: JobContext, params: tracking_service.TrackJobParams) -> dict[str, Any]:
-    with executor_scope(ctx.settings) as executor, session_scope(ctx.engine) as session:
+    with stage(ctx, end=0.99) as (session, executor, progress):
         run = tracking_service.track(
             session,
             data_dir=ctx.settings.data_dir,
@@ -82,14 +82,14 @@ def track(ctx: JobContext, params: tracking_service.TrackJobParams) -> dict[str,
             params=params.tracker,
             actor_id=None,
             executor=executor,
-            on_progress=ctx.progress_callback(0.0, 0.99),
+            on_progress=progress,
             job_id=ctx.job_id,
         )
         return {"track_run_id": run.id, "trees": run.tree_count}
 
 
 def evaluate(ctx: JobContext, params: evaluation_service.EvaluateJobParams) -> dict[str, Any]:
-    with executor_scope(ctx.settings) as executor, session_scope(ctx.engine) as session:
+    with stage(ctx, end=0.99) as (session, executor, progress):
         evaluation = evaluation_service.evaluate(
             session,
             data_dir=ctx.settings.data_dir,
@@ -98,7 +98,7 @@ def evaluate(ctx: JobContext, params: evaluation_service.EvaluateJobParams) -> d
             track=params.track,
             actor_id=None,
             executor=executor,
-            on_progress=ctx.progress_callback(0.0, 0.99),
+            on_progress=progress,
             job_id=ctx.job_id,
         )
         return {"evaluation_id": evaluation.id, "files": evaluation.files}

@@ -2,34 +2,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
-
-from sqlmodel import Session
 
 from app.db.engine import session_scope
 from app.jobs.context import JobContext
-from app.jobs.executors import executor_scope
+from app.jobs.handlers.stage import stage
 from app.services import clustering as clustering_service
 from app.services import detection as detection_service
 from app.services import exports as export_service
 from app.services import labeling as labeling_service
 from app.services import mapping as mapping_service
-from app.services.storage import ProgressCallback
-from pipeline.executor import Executor
-
-
-@contextmanager
-def _stage(
-    ctx: JobContext, end: float = 0.95
-) -> Iterator[tuple[Session, Executor, ProgressCallback]]:
-    with executor_scope(ctx.settings) as executor, session_scope(ctx.engine) as session:
-        yield session, executor, ctx.progress_callback(0.0, end)
 
 
 def fuse(ctx: JobContext, params: mapping_service.FuseJobParams) -> dict[str, Any]:
-    with _stage(ctx) as (session, executor, progress):
+    with stage(ctx) as (session, executor, progress):
         sequence = mapping_service.fuse_sequence(
             session,
             data_dir=ctx.settings.data_dir,
@@ -86,7 +72,7 @@ def seed_review(ctx: JobContext, params: clustering_service.SeedJobParams) -> di
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
     """``labels.generate``; with ``sparsify`` set, the sparse frames too, in the same pass."""
     extra: dict[str, Any] = {}
-    with _stage(ctx) as (session, executor, progress):
+    with stage(ctx) as (session, executor, progress):
         if params.sparsify is None:
             label_set = labeling_service.generate_labels(
                 session, data_dir=ctx.settings.data_dir, sequence_id=params.sequence_id,
@@ -108,7 +94,7 @@ def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str
 
 
 def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dict[str, Any]:
-    with _stage(ctx, end=0.99) as (session, executor, progress):
+    with stage(ctx, end=0.99) as (session, executor, progress):
         total = labeling_service.sparsify_sequence(
             session,
             data_dir=ctx.settings.data_dir,
@@ -122,7 +108,7 @@ def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dic
 
 
 def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, Any]:
-    with _stage(ctx, end=0.99) as (session, executor, progress):
+    with stage(ctx, end=0.99) as (session, executor, progress):
         dataset = export_service.export_dataset(
             session,
             data_dir=ctx.settings.data_dir,
@@ -137,7 +123,7 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
 
 
 def baseline(ctx: JobContext, params: detection_service.BaselineJobParams) -> dict[str, Any]:
-    with _stage(ctx, end=0.99) as (session, executor, progress):
+    with stage(ctx, end=0.99) as (session, executor, progress):
         count = detection_service.run_baseline(
             session,
             data_dir=ctx.settings.data_dir,
