@@ -4,9 +4,7 @@
 // Data goes into the DOM through textContent / attributes only (never innerHTML).
 
 import { api } from "./api.js";
-
-const ROLE_RANK = { viewer: 0, annotator: 1, lead: 2, admin: 3 };
-const $ = (id) => document.getElementById(id);
+import { $, ROLE_RANK } from "./dom.js";
 
 function cell(text, className) {
   const td = document.createElement("td");

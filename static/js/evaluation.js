@@ -2,31 +2,14 @@
 // tables from report.json) and launching an evaluation. textContent only for server text.
 
 import { api } from "./api.js";
+import { $, ROLE_RANK, el, num, show } from "./dom.js";
 
-const ROLE_RANK = { viewer: 0, annotator: 1, lead: 2, admin: 3 };
 const PLOTS = [
   ["counts_per_range.png", "Matched, false positive and missed trees per range bin (Fig. 4)"],
   ["errors_per_range.png", "x, y and diameter errors per range bin (Fig. 5)"],
   ["tree_map.png", "Tree maps drawn top-down over the true trees"],
 ];
-const $ = (id) => document.getElementById(id);
 const state = { sequences: new Map(), selected: null };
-
-function el(tag, text, className) {
-  const node = document.createElement(tag);
-  if (text !== undefined && text !== null) node.textContent = String(text);
-  if (className) node.className = className;
-  return node;
-}
-
-function show(node, message) {
-  node.textContent = message || "";
-  node.hidden = !message;
-}
-
-function num(value, digits = 3) {
-  return typeof value === "number" && Number.isFinite(value) ? value.toFixed(digits) : "—";
-}
 
 function pct(value) {
   return typeof value === "number" && Number.isFinite(value) ? `${(100 * value).toFixed(1)} %` : "—";

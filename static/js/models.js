@@ -2,30 +2,13 @@
 // and "detect on a sequence". Server text goes into the DOM through textContent only.
 
 import { api } from "./api.js";
+import { $, ROLE_RANK, el, num, show } from "./dom.js";
 
 const POLL_MS = 2000;
 const ACTIVE = new Set(["queued", "training"]);
-const ROLE_RANK = { viewer: 0, annotator: 1, lead: 2, admin: 3 };
 const SVG = "http://www.w3.org/2000/svg";
-const $ = (id) => document.getElementById(id);
 
 const state = { canLead: false, models: [], selected: null, timer: null };
-
-function el(tag, text, className) {
-  const node = document.createElement(tag);
-  if (text !== undefined && text !== null) node.textContent = String(text);
-  if (className) node.className = className;
-  return node;
-}
-
-function show(node, message) {
-  node.textContent = message || "";
-  node.hidden = !message;
-}
-
-function num(value, digits = 3) {
-  return typeof value === "number" && Number.isFinite(value) ? value.toFixed(digits) : "—";
-}
 
 function bytes(n) {
   if (!n) return "—";
