@@ -222,3 +222,33 @@ class TreeMemorySampler:
 def elapsed_since(start: float) -> float:
     """Seconds since ``start`` (a ``time.perf_counter()`` value), rounded to ms."""
     return round(time.perf_counter() - start, 3)
+
+
+def numba_start_seconds(
+    script: str, args: list[str], parts: tuple[str, ...], cache_dir: Path
+) -> dict[str, float]:
+    """Seconds of a numba-compiled step in two fresh interpreters sharing a new cache.
+
+    ``script`` (run with ``python -c`` in the repository, ``args`` after it) prints wall and CPU
+    seconds of each of ``parts`` in order; the first run compiles into the empty ``cache_dir``
+    ("cold"), the second loads from it ("cached"). Keys ``{cold|cached}_{part}_{wall|cpu}_s``.
+    """
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir))
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")])
+    result: dict[str, float] = {}
+    for label in ("cold", "cached"):
+        done = subprocess.run(
+            [sys.executable, "-c", script, *args],
+            cwd=REPO_ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if done.returncode:
+            raise SystemExit(f"{label} start failed: {done.stderr.strip()}")
+        values = [float(v) for v in done.stdout.split()]
+        for i, part in enumerate(parts):
+            result[f"{label}_{part}_wall_s"] = round(values[2 * i], 3)
+            result[f"{label}_{part}_cpu_s"] = round(values[2 * i + 1], 3)
+    return result

@@ -75,7 +75,14 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
-from benchmarks import REPO_ROOT, emit, exit_cleanly_on_sigterm, log, machine_info  # noqa: E402
+from benchmarks import (  # noqa: E402
+    REPO_ROOT,
+    emit,
+    exit_cleanly_on_sigterm,
+    log,
+    machine_info,
+    numba_start_seconds,
+)
 from pipeline.io.depth import depth_to_points  # noqa: E402
 from pipeline.io.sequence_records import Calibration  # noqa: E402
 from pipeline.sparsify import (  # noqa: E402
@@ -228,25 +235,8 @@ def cold_and_warm_start(cloud: npt.NDArray[np.float32], scratch: Path) -> dict[s
     """
     frame = scratch / "frame.npy"
     np.save(frame, cloud)
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(scratch / "numba-cache"))
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")])
-    result: dict[str, float] = {}
-    for label in ("cold", "cached"):
-        done = subprocess.run(
-            [sys.executable, "-c", COLD_START, str(frame)],
-            cwd=REPO_ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        if done.returncode:
-            raise SystemExit(f"{label} start failed: {done.stderr.strip()}")
-        values = [float(v) for v in done.stdout.split()]
-        for i, step in enumerate(("import", "first_frame", "second_frame")):
-            result[f"{label}_{step}_wall_s"] = round(values[2 * i], 3)
-            result[f"{label}_{step}_cpu_s"] = round(values[2 * i + 1], 3)
-    return result
+    parts = ("import", "first_frame", "second_frame")
+    return numba_start_seconds(COLD_START, [str(frame)], parts, scratch / "numba-cache")
 
 
 def rates(cpu_s: list[float], frames: int) -> tuple[float, float]:

@@ -81,6 +81,7 @@ from benchmarks import (  # noqa: E402
     exit_cleanly_on_sigterm,
     log,
     machine_info,
+    numba_start_seconds,
     remove_scratch,
     scratch_dir,
 )
@@ -334,25 +335,8 @@ def cold_and_cached_start() -> dict[str, float]:
     """Step 6 of the module docstring: seconds in two fresh interpreters sharing a new cache."""
     scratch = scratch_dir("tracker")
     try:
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(scratch / "numba-cache"))
-        env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")])
-        result: dict[str, float] = {}
-        for label in ("cold", "cached"):
-            done = subprocess.run(
-                [sys.executable, "-c", COLD_START],
-                cwd=REPO_ROOT,
-                env=env,
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-            if done.returncode:
-                raise SystemExit(f"{label} start failed: {done.stderr.strip()}")
-            values = [float(v) for v in done.stdout.split()]
-            for i, part in enumerate(("import", "first_5_frames", "next_100_frames")):
-                result[f"{label}_{part}_wall_s"] = round(values[2 * i], 3)
-                result[f"{label}_{part}_cpu_s"] = round(values[2 * i + 1], 3)
-        return result
+        parts = ("import", "first_5_frames", "next_100_frames")
+        return numba_start_seconds(COLD_START, [], parts, scratch / "numba-cache")
     finally:
         remove_scratch(scratch)
 
