@@ -237,10 +237,6 @@ def footprint_overlap(a: Box3D, b: Box3D) -> float:
     return (w * h) / smaller if smaller > 0 else 0.0
 
 
-def _box(c: Cluster) -> Box3D:
-    return Box3D(c.box_cx, c.box_cy, c.box_cz, c.box_dx, c.box_dy, c.box_dz, c.box_yaw)
-
-
 def _carry_over(
     session: Session,
     previous: ClusterSet | None,
@@ -265,7 +261,7 @@ def _carry_over(
         for i, r in enumerate(rows):
             if i in taken or r.source == ClusterSource.manual:
                 continue
-            overlap = footprint_overlap(_box(o), _box(r))
+            overlap = footprint_overlap(o.box3d, r.box3d)
             if overlap >= best_overlap:
                 best, best_overlap = i, overlap
         if best is not None:
@@ -301,7 +297,7 @@ def _redraw(
     cluster_set_id: int,
     label: int,
 ) -> Cluster | None:
-    inside = _box(old).contains(points) & ~ground & (labels < 0)
+    inside = old.box3d.contains(points) & ~ground & (labels < 0)
     if not np.any(inside):
         return None
     labels[inside] = label
