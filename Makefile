@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test lint typecheck pytest setup setup-dev clean bench
+.PHONY: demo test test-postgres lint typecheck pytest setup setup-dev clean bench
 
 setup:
 	bash scripts/bootstrap.sh
@@ -24,6 +24,12 @@ pytest: setup-dev
 	$(PY) -m pytest
 
 test: lint typecheck pytest
+
+# The whole suite against a throw-away PostgreSQL server that scripts/pg_throwaway.py installs (Debian's
+# postgresql package, when missing), starts on a free port and removes afterwards. For a server you
+# already have: ARBORIST_DATABASE_URL=postgresql://user@host:port/db make test (one database per test).
+test-postgres: setup-dev
+	$(PY) scripts/pg_throwaway.py -- $(MAKE) test
 
 # The benchmarks' comparators (the `bench` extra: dbscan, filterpy, ...), then the clustering benchmark.
 bench: setup-dev

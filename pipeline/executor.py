@@ -14,7 +14,10 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from concurrent.futures import ProcessPoolExecutor as _Pool
 from typing import Protocol, TypeVar
 
+from pipeline.process_guard import die_with_parent
 from pipeline.types import ProgressCallback as ProgressCallback  # re-exported for callers
+
+FORKSERVER_PRELOAD = "pipeline._forkserver_preload"
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -64,6 +67,8 @@ class SerialExecutor:
 class ProcessPoolExecutor:
     """A local pool of worker processes (``forkserver`` start method, safe beside threads).
 
+    Every pool process dies with its parent (:func:`pipeline.process_guard.die_with_parent`).
+
     Parameters
     ----------
     max_workers : int, default=0
@@ -88,7 +93,14 @@ class ProcessPoolExecutor:
                 "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else None
             )
             context = multiprocessing.get_context(method)
-            self._pool = _Pool(max_workers=self.max_workers, mp_context=context)
+            if method == "forkserver":
+                # Takes effect when the forkserver (one per process) starts.
+                context.set_forkserver_preload(["__main__", FORKSERVER_PRELOAD])
+            # Pool processes die with their parent (the forkserver, which exits with this
+            # process): a SIGKILLed worker leaves no pool behind (pipeline.process_guard).
+            self._pool = _Pool(
+                max_workers=self.max_workers, mp_context=context, initializer=die_with_parent
+            )
         return self._pool
 
     def map(

@@ -1,7 +1,15 @@
-"""Shared fixtures: a fresh data directory, database and app per test."""
+"""Shared fixtures: a fresh data directory, database and app per test.
+
+The database is SQLite in the test's data directory, unless ``ARBORIST_DATABASE_URL`` names a
+PostgreSQL server (``make test-postgres`` starts one): then every test gets a fresh, empty database
+on that server, created before the test (``ARBORIST_DATABASE_URL`` points at it while the test runs,
+so subprocesses use it too) and dropped after it.
+"""
 
 from __future__ import annotations
 
+import itertools
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,6 +25,62 @@ from app.services import users as user_service
 from app.settings import Settings
 
 PASSWORD = "correct-horse-battery"
+
+SERVER_URL = os.environ.get("ARBORIST_DATABASE_URL") or None
+_names = itertools.count()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if SERVER_URL and not SERVER_URL.startswith(("postgresql", "postgres:")):
+        raise pytest.UsageError(
+            f"ARBORIST_DATABASE_URL={SERVER_URL!r}: the tests run on SQLite (unset it) or on a "
+            "PostgreSQL server (postgresql://user@host:port/db, a role that may create databases)"
+        )
+
+
+def on_postgres() -> bool:
+    """True when this test run uses a PostgreSQL server."""
+    return SERVER_URL is not None
+
+
+def _admin_execute(sql: str) -> None:
+    import psycopg  # only needed against PostgreSQL (the `postgres` extra)
+    from sqlalchemy.engine import make_url
+
+    url = make_url(SERVER_URL or "")
+    with psycopg.connect(
+        host=url.host,
+        port=url.port,
+        user=url.username,
+        password=url.password,
+        dbname=url.database or "postgres",
+        autocommit=True,
+    ) as conn:
+        conn.execute(sql)  # type: ignore[arg-type]
+
+
+@pytest.fixture(autouse=True)
+def _database_per_test(monkeypatch: pytest.MonkeyPatch) -> Iterator[str | None]:
+    """Against PostgreSQL: a fresh database for this test, named in ``ARBORIST_DATABASE_URL``."""
+    if SERVER_URL is None:
+        monkeypatch.delenv("ARBORIST_DATABASE_URL", raising=False)
+        yield None
+        return
+    from sqlalchemy.engine import make_url
+
+    name = f"arborist_t{os.getpid()}_{next(_names)}"
+    _admin_execute(f'CREATE DATABASE "{name}"')
+    url = make_url(SERVER_URL).set(database=name).render_as_string(hide_password=False)
+    monkeypatch.setenv("ARBORIST_DATABASE_URL", url)
+    try:
+        yield url
+    finally:
+        _admin_execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def database_url(data_dir: Path) -> str:
+    """The URL a test's settings with ``data_dir`` resolve to (SQLite there, or the test's server)."""
+    return Settings(data_dir=data_dir).resolved_database_url
 
 
 @pytest.fixture

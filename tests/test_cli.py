@@ -17,6 +17,7 @@ from sqlalchemy import text
 
 from app.db.engine import make_engine
 from pipeline.mapping.refine import RefineConfig
+from tests.conftest import database_url
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,7 +90,7 @@ def test_db_upgrade_current_downgrade(tmp_path: Path) -> None:
 
 def test_out_of_date_database_is_refused_with_a_hint(tmp_path: Path) -> None:
     assert run_cli(tmp_path, "db", "upgrade").returncode == 0
-    engine = make_engine(f"sqlite:///{tmp_path / 'arborist.db'}")
+    engine = make_engine(database_url(tmp_path))
     with engine.begin() as conn:
         conn.execute(text("UPDATE alembic_version SET version_num = 'zzzz'"))
     engine.dispose()
@@ -225,7 +226,7 @@ def test_pipeline_commands_end_to_end(tmp_path: Path) -> None:
     assert refined.returncode == 0, refined.stderr
     assert (trajectory / "poses_refined.npy").is_file()
     assert (trajectory / "poses.npy").read_bytes() == poses_before
-    with make_engine(f"sqlite:///{data / 'arborist.db'}").connect() as conn:
+    with make_engine(database_url(data)).connect() as conn:
         params = conn.execute(text("SELECT map_params FROM sequence")).scalar_one()
     recorded = json.loads(params) if isinstance(params, str) else params
     assert recorded["refine_poses"] is True and recorded["refined"] is True

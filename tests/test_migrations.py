@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,7 @@ from app.db import migrate
 from app.db.engine import make_engine
 from app.runtime import Runtime
 from app.settings import Settings
+from tests.conftest import database_url
 
 TABLES = {
     "user",
@@ -35,7 +37,8 @@ TABLES = {
 
 
 def _url(tmp_path: Path) -> str:
-    return f"sqlite:///{tmp_path / 'm.db'}"
+    """SQLite in ``tmp_path``, or the test's fresh PostgreSQL database (``make test-postgres``)."""
+    return database_url(tmp_path)
 
 
 def test_empty_to_head_creates_every_table(tmp_path: Path) -> None:
@@ -44,6 +47,9 @@ def test_empty_to_head_creates_every_table(tmp_path: Path) -> None:
     engine = make_engine(url)
     assert set(inspect(engine).get_table_names()) == TABLES | {"alembic_version"}
     assert migrate.current_revision(engine) == migrate.head_revision()
+    if not url.startswith("sqlite"):
+        engine.dispose()
+        return
     with engine.connect() as conn:
         assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
         assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
@@ -77,11 +83,11 @@ def test_foreign_keys_are_enforced(tmp_path: Path) -> None:
     url = _url(tmp_path)
     migrate.upgrade(url)
     engine = make_engine(url)
-    with engine.begin() as conn, pytest.raises(Exception, match="FOREIGN KEY"):
+    with engine.begin() as conn, pytest.raises(Exception, match=r"(?i)foreign key"):
         conn.execute(
             text(
                 'INSERT INTO frame (sequence_id, "index", timestamp_s, pose, point_count, '
-                "has_image) VALUES (999, 0, 0.0, '[]', 0, 0)"
+                "has_image) VALUES (999, 0, 0.0, '[]', 0, false)"
             )
         )
     engine.dispose()
@@ -129,7 +135,7 @@ def test_upgrade_keeps_existing_rows(tmp_path: Path) -> None:
             text(
                 "INSERT INTO sequence (name, source, description, source_format, calibration, "
                 "frame_count, status, storage_dir, review_complete, created_at, updated_at) VALUES "
-                "('old', '', '', 'folder', '{}', 3, 'ready', 'sequences/1', 0, "
+                "('old', '', '', 'folder', '{}', 3, 'ready', 'sequences/1', false, "
                 "'2026-01-01 00:00:00', '2026-01-01 00:00:00')"
             )
         )
@@ -139,4 +145,6 @@ def test_upgrade_keeps_existing_rows(tmp_path: Path) -> None:
             text("SELECT name, frame_count, map_point_count, map_params FROM sequence")
         ).one()
     engine.dispose()
-    assert tuple(row) == ("old", 3, 0, "{}")
+    assert tuple(row[:3]) == ("old", 3, 0)
+    params = row[3]  # JSON text on SQLite, decoded by the driver on PostgreSQL
+    assert (json.loads(params) if isinstance(params, str) else params) == {}

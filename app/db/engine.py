@@ -7,7 +7,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from sqlalchemy import event
-from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.engine import URL, Engine, make_url
 from sqlmodel import Session, create_engine
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
@@ -22,13 +22,27 @@ def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
     cursor.close()
 
 
+def normalize_url(url: str) -> URL:
+    """``url`` parsed; a plain ``postgresql://`` URL gets the psycopg (version 3) driver.
+
+    SQLAlchemy's default PostgreSQL driver is psycopg2, which Arborist does not install; the
+    ``postgres`` extra installs ``psycopg[binary]``. An explicit driver (``postgresql+psycopg2://``)
+    is kept as given.
+    """
+    parsed = make_url(url)
+    if parsed.drivername in ("postgresql", "postgres"):
+        parsed = parsed.set(drivername="postgresql+psycopg")
+    return parsed
+
+
 def make_engine(url: str, *, echo: bool = False) -> Engine:
     """Create an engine for ``url``.
 
     For SQLite the parent directory is created, and every connection gets ``foreign_keys=ON``,
     ``journal_mode=WAL`` and a 30 s busy timeout so that several worker processes can share one file.
+    A ``postgresql://`` URL uses psycopg 3 (:func:`normalize_url`).
     """
-    parsed = make_url(url)
+    parsed = normalize_url(url)
     kwargs: dict[str, Any] = {"echo": echo, "pool_pre_ping": True}
     if parsed.get_backend_name() == "sqlite":
         kwargs["connect_args"] = {
@@ -39,7 +53,7 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
             from pathlib import Path
 
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-    engine = create_engine(url, **kwargs)
+    engine = create_engine(parsed, **kwargs)
     if parsed.get_backend_name() == "sqlite":
         event.listen(engine, "connect", _sqlite_pragmas)
     return engine

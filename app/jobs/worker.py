@@ -2,7 +2,9 @@
 
 Several workers (threads in ``arborist serve`` or processes from ``arborist worker``) may share one
 database: claims are atomic (``app.services.jobs.claim_next``). Each loop also re-queues jobs whose
-worker died, so a worker killed mid-job never leaves its job ``running`` forever.
+worker died, so a worker killed mid-job never leaves its job ``running`` forever. A handler runs inside
+``app.jobs.fencing.attempt_fence``: once its attempt lost the job, its commits and published files are
+refused.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
 from app.jobs.context import JobCancelled, JobContext
+from app.jobs.fencing import attempt_fence
 from app.models import Job
 from app.services import jobs as job_service
 from app.services.errors import DomainError
@@ -87,7 +90,11 @@ class Worker:
         if job.id is None:
             raise RuntimeError("job row without id")
         ctx = JobContext(
-            job_id=job.id, worker_id=self.worker_id, engine=self.engine, settings=self.settings
+            job_id=job.id,
+            worker_id=self.worker_id,
+            engine=self.engine,
+            settings=self.settings,
+            attempt=job.attempts,
         )
         beat_stop = threading.Event()
         beat = threading.Thread(
@@ -122,9 +129,13 @@ class Worker:
             spec = get_kind(job.kind)
             params = spec.params_model.model_validate(job.params)
             handler = spec.resolve_handler()
-            result = handler(ctx, params)
+            with attempt_fence(ctx):
+                result = handler(ctx, params)
         except JobCancelled:
             return "cancelled", None
+        except job_service.StaleAttempt as exc:
+            log.warning("job %s: %s", job.id, exc.detail)
+            return "failed", exc.detail
         except DomainError as exc:
             return "failed", exc.detail
         except Exception as exc:
@@ -137,6 +148,7 @@ class Worker:
 
     def _heartbeat(self, ctx: JobContext, stop: threading.Event) -> None:
         while not stop.wait(self.settings.heartbeat_s):
+            checked_at = time.monotonic()
             try:
                 with session_scope(self.engine) as session:
                     lease = job_service.heartbeat(
@@ -145,7 +157,9 @@ class Worker:
             except Exception:
                 log.exception("job %s: heartbeat failed", ctx.job_id)
                 continue
-            ctx.note_lease(owned=lease.owned, cancel_requested=lease.cancel_requested)
+            ctx.note_lease(
+                owned=lease.owned, cancel_requested=lease.cancel_requested, checked_at=checked_at
+            )
 
 
 class WorkerThread:

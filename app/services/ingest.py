@@ -29,6 +29,7 @@ from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.open import open_source
 from pipeline.ingest.run import IngestSummary, ingest_source
 from pipeline.ingest.source import SequenceSource
+from pipeline.io.fence import check_fence
 
 log = logging.getLogger(__name__)
 
@@ -173,6 +174,7 @@ def ingest_sequence(
             shutil.move(
                 str(final), str(sequences_dir / f".orphan-{sequence.id}-{uuid.uuid4().hex}")
             )
+        check_fence()
         staging.rename(final)
         sequence.storage_dir = str(final.relative_to(data_dir))
         session.add(sequence)

@@ -1,7 +1,9 @@
 """Job rows: enqueue, cancel, and the worker side (atomic claim, heartbeat, finish, re-queue).
 
 Every worker-side write is guarded by ``worker_id`` and ``status = running`` so that a worker whose job
-was taken away (stale heartbeat, re-queued) can no longer change it.
+was taken away (stale heartbeat, re-queued) can no longer change it. :func:`fence` extends the guard
+to a stage's own results: it checks, inside the transaction that commits them, that the job row still
+belongs to this attempt (``attempts``), and locks the row until the commit.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from sqlmodel import Session, col, select
 
 from app.models import Job, JobStatus, Role, utcnow
 from app.services import audit
-from app.services.errors import Conflict, NotFound, PermissionDenied
+from app.services.errors import Conflict, DomainError, NotFound, PermissionDenied
 from app.services.job_kinds import get_kind
 
 CLAIM_RETRIES = 20
@@ -128,13 +130,17 @@ def claim_next(session: Session, *, worker_id: str, kinds: list[str] | None = No
     """Atomically claim the oldest queued job, or return None.
 
     The claim is a conditional ``UPDATE ... WHERE status = 'queued'``: of several workers racing for
-    one row, exactly one sees a changed row. Commits.
+    one row, exactly one sees a changed row. On PostgreSQL the candidate is selected ``FOR UPDATE
+    SKIP LOCKED``, so racing workers take different rows instead of retrying on the same one (SQLite
+    has no row locks and ignores the clause; its single writer makes the conditional update enough).
+    Commits.
     """
     for _ in range(CLAIM_RETRIES):
         query = select(Job.id).where(Job.status == JobStatus.queued)
         if kinds:
             query = query.where(col(Job.kind).in_(kinds))
-        candidate = session.exec(query.order_by(col(Job.id)).limit(1)).first()
+        query = query.order_by(col(Job.id)).limit(1).with_for_update(skip_locked=True)
+        candidate = session.exec(query).first()
         if candidate is None:
             session.rollback()
             return None
@@ -156,6 +162,43 @@ def claim_next(session: Session, *, worker_id: str, kinds: list[str] | None = No
             job = session.get(Job, candidate, populate_existing=True)
             return job
     return None
+
+
+class StaleAttempt(DomainError):
+    """This attempt of a job no longer owns it (re-queued, cancelled or finished elsewhere).
+
+    Raised by :func:`fence`; what the attempt was about to commit or publish is refused.
+    """
+
+
+def fence(session: Session, *, job_id: int, worker_id: str, attempt: int) -> None:
+    """Check, in the caller's transaction, that attempt ``attempt`` of ``worker_id`` owns the job.
+
+    A conditional ``UPDATE`` of the job's heartbeat (``id``, ``worker_id``, ``attempts`` and
+    ``status = running``) that also locks the row (PostgreSQL) or the database (SQLite) until the
+    caller commits or rolls back: a re-queue cannot slip in between this check and the commit.
+    Does not commit.
+
+    Raises
+    ------
+    StaleAttempt
+        When no row matched: the caller must roll back.
+    """
+    result = session.exec(
+        update(Job)
+        .where(
+            col(Job.id) == job_id,
+            col(Job.worker_id) == worker_id,
+            col(Job.attempts) == attempt,
+            col(Job.status) == JobStatus.running,
+        )
+        .values(heartbeat_at=utcnow())
+    )
+    if result.rowcount != 1:
+        raise StaleAttempt(
+            f"job {job_id}: attempt {attempt} on worker {worker_id} no longer owns the job "
+            "(it was re-queued, cancelled or finished); its results are discarded"
+        )
 
 
 def _owned_update(session: Session, job_id: int, worker_id: str, **values: Any) -> bool:

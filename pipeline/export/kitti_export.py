@@ -55,6 +55,7 @@ from pipeline.export.manifest import (
 from pipeline.export.render import png_size, render_depth_png
 from pipeline.io.arraystore import ArrayStore
 from pipeline.io.atomic import fsync_dir, sync_tree, write_atomic
+from pipeline.io.fence import check_fence
 from pipeline.io.kitti import (
     calib_from_intrinsics,
     label_from_box,
@@ -330,6 +331,7 @@ def export_kitti(
         # The staged files were written without per-file fsyncs: one flush makes the whole tree
         # durable before the rename publishes it.
         sync_tree(tmp)
+        check_fence()
         os.replace(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

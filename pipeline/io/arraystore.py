@@ -30,6 +30,7 @@ import numpy as np
 from pipeline.io.atomic import CHUNK_BYTES as CHUNK_BYTES
 from pipeline.io.atomic import create_synced, ensure_dir_synced, fsync_dir, temp_paths
 from pipeline.io.atomic import sha256_of as _sha256_of
+from pipeline.io.fence import check_fence
 from pipeline.io.layout import (
     FRAME_PARTS,
     MAP_COLORS_KEY,
@@ -164,6 +165,7 @@ class ArrayStore:
                 f.write(json.dumps(meta).encode("utf-8"))
             # Array first, sidecar second: a crash in between pairs the new array with the
             # old sidecar (or none), which read() reports as a mismatch.
+            check_fence()
             os.replace(tmp_arr, path)
             os.replace(tmp_meta, meta_path)
         fsync_dir(path.parent)

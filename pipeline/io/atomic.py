@@ -20,6 +20,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
+from pipeline.io.fence import check_fence
+
 __all__ = [
     "CHUNK_BYTES",
     "create_synced",
@@ -110,7 +112,8 @@ def write_atomic(
     Notes
     -----
     Steps: a temporary file ``.<name>.<pid>.<random>.tmp`` beside the target is created
-    exclusively, written, flushed and fsynced, renamed onto the target with :func:`os.replace`,
+    exclusively, written, flushed and fsynced, checked against the running job's fence
+    (:func:`pipeline.io.fence.check_fence`), renamed onto the target with :func:`os.replace`,
     and the directory is fsynced. If anything raises, the temporary file is removed and the
     target keeps its previous content (or stays absent). The new file gets the permissions of
     ``open(path, "wb")`` (``0o666`` less the umask).
@@ -121,12 +124,14 @@ def write_atomic(
         with temp_paths(path) as (tmp,):
             with open(tmp, "xb") as f:
                 _write_content(f, content)
+            check_fence()
             os.replace(tmp, path)
         return path
     ensure_dir_synced(path.parent)
     with temp_paths(path) as (tmp,):
         with create_synced(tmp) as f:
             _write_content(f, content)
+        check_fence()
         os.replace(tmp, path)
     fsync_dir(path.parent)
     return path

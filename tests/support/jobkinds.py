@@ -48,7 +48,46 @@ def _log(log_dir: str, ctx: JobContext, event: str, when: float) -> None:
         os.fsync(handle.fileno())
 
 
+class PoolSleepParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    items: int = 2
+    seconds: float = 60.0
+    log_dir: str
+
+
+def pool_item(args: tuple[str, float]) -> int:
+    """One pool item: records its process id in ``log_dir/pool-<pid>``, then sleeps."""
+    log_dir, seconds = args
+    (Path(log_dir) / f"pool-{os.getpid()}").write_text(str(os.getppid()))
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def pool_sleep_handler(ctx: JobContext, params: PoolSleepParams) -> dict[str, object]:
+    """Sleeps in the settings' executor (the local process pool), one item per pool process."""
+    from app.jobs.executors import executor_scope
+
+    with executor_scope(ctx.settings) as executor:
+        pids = executor.map(
+            pool_item,
+            [(params.log_dir, params.seconds)] * params.items,
+            on_progress=ctx.progress_callback(),
+        )
+    return {"pids": pids}
+
+
 def register_test_kinds() -> None:
+    register(
+        JobKind(
+            name="test.pool_sleep",
+            params_model=PoolSleepParams,
+            handler="tests.support.jobkinds:pool_sleep_handler",
+            required_role=Role.lead,
+            description="test only",
+        ),
+        replace=True,
+    )
     register(
         JobKind(
             name="test.sleep",
