@@ -66,16 +66,26 @@ def _database_per_test(monkeypatch: pytest.MonkeyPatch) -> Iterator[str | None]:
         monkeypatch.delenv("ARBORIST_DATABASE_URL", raising=False)
         yield None
         return
-    from sqlalchemy.engine import make_url
-
     name = f"arborist_t{os.getpid()}_{next(_names)}"
-    _admin_execute(f'CREATE DATABASE "{name}"')
-    url = make_url(SERVER_URL).set(database=name).render_as_string(hide_password=False)
+    url = create_database(name)
     monkeypatch.setenv("ARBORIST_DATABASE_URL", url)
     try:
         yield url
     finally:
-        _admin_execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        drop_database(name)
+
+
+def create_database(name: str) -> str:
+    """Create the empty database ``name`` on the test server; returns its URL."""
+    from sqlalchemy.engine import make_url
+
+    _admin_execute(f'CREATE DATABASE "{name}"')
+    return make_url(SERVER_URL or "").set(database=name).render_as_string(hide_password=False)
+
+
+def drop_database(name: str) -> None:
+    """Drop ``name`` on the test server, ending the connections still open to it."""
+    _admin_execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def database_url(data_dir: Path) -> str:

@@ -15,7 +15,7 @@ from typing import Any
 from sqlalchemy import update
 from sqlmodel import Session, col, select
 
-from app.models import Job, JobStatus, Role, utcnow
+from app.models import Job, JobStatus, Role, Sequence, utcnow
 from app.services import audit
 from app.services.errors import Conflict, DomainError, NotFound, PermissionDenied
 from app.services.job_kinds import get_kind
@@ -37,6 +37,8 @@ def enqueue(
     spec = get_kind(kind)
     if actor_role is not None and not actor_role.at_least(spec.required_role):
         raise PermissionDenied(f"launching {kind!r} jobs needs the {spec.required_role} role")
+    if sequence_id is not None and session.get(Sequence, sequence_id) is None:
+        raise NotFound(f"sequence {sequence_id} not found")
     job = Job(
         kind=kind,
         params=spec.validate_params(params),

@@ -29,6 +29,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.ingest.headers import check_image_frames
+from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.source import Calibration, Frame, optical_points_to_camera
 from pipeline.io.poses import read_folder_poses
 from pipeline.io.sequence_folder import CALIBRATION_FILE, POSES_FILE, read_calibration
@@ -244,6 +246,12 @@ class DepthFolderSource:
 
     def __len__(self) -> int:
         return len(self.depth_paths)
+
+    def check_limits(self, limits: IngestLimits) -> None:
+        """One point per depth pixel: limits from the image headers (no image decoded)."""
+        check_image_frames(
+            self.root, self.depth_paths, limits, with_colors=self.color_paths is not None
+        )
 
     def frame_task(self, index: int) -> DepthFrameTask:
         """The picklable work item of frame ``index`` (for ``Executor.map(compute_depth_frame, ...)``)."""

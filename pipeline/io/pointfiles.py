@@ -39,6 +39,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.ingest.headers import check_point_files
+from pipeline.ingest.limits import IngestLimits
 from pipeline.io.sequence_folder import POSES_FILE, Calibration, Frame, read_poses
 
 __all__ = [
@@ -261,6 +263,10 @@ class PointFileFolderSource:
 
     def __len__(self) -> int:
         return len(self.frame_paths)
+
+    def check_limits(self, limits: IngestLimits) -> None:
+        """Points per frame and bytes of the recording, from the files' headers (no points read)."""
+        check_point_files(self.root, self.frame_paths, limits)
 
     def load_frame(self, index: int) -> Frame:
         """Read frame ``index`` (0-based); ``ValueError`` naming the file when it is malformed."""

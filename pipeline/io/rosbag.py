@@ -41,6 +41,8 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.geometry.transforms import pose_matrix
+from pipeline.ingest.headers import check_point_counts
+from pipeline.ingest.limits import IngestLimits
 from pipeline.io.pointcloud2 import decode_pointcloud2
 from pipeline.io.sequence_folder import Calibration, Frame
 
@@ -287,9 +289,13 @@ class RosbagSource:
         conns = [c for c in reader.connections if c.topic == self.cloud_topic]
         clouds: list[tuple[int, int, int]] = []
         frame, last_log, nth = "", -1, 0
+        self._cloud_points: list[int] = []  # height x width of each message, for check_limits
+        self._cloud_colors = False
         for conn, log_ns, raw in reader.messages(connections=conns):
             msg = _deserialize(reader, raw, conn, self.root)
+            self._cloud_points.append(int(msg.height) * int(msg.width))
             if not clouds:
+                self._cloud_colors = any(f.name in ("rgb", "rgba") for f in msg.fields)
                 frame = str(msg.header.frame_id)
                 try:
                     decode_pointcloud2(msg)
@@ -364,6 +370,16 @@ class RosbagSource:
 
     def __len__(self) -> int:
         return len(self._index)
+
+    def check_limits(self, limits: IngestLimits) -> None:
+        """Points per cloud (``height`` x ``width`` of each message) and bytes of the recording."""
+        where = f"{self.root}: topic {self.cloud_topic}, message"
+        check_point_counts(
+            self.root,
+            ((f"{where} {i}", n) for i, n in enumerate(self._cloud_points)),
+            limits,
+            with_colors=self._cloud_colors,
+        )
 
     def load_frame(self, index: int) -> Frame:
         """Read and decode cloud ``index`` (0-based); ``ValueError`` naming the bag."""

@@ -31,6 +31,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.ingest.headers import check_image_frames
+from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.source import OPT_TO_CAM, Calibration, Frame
 from pipeline.io.depth import depth_to_points, list_image_files, read_color_image
 from pipeline.io.poses import detect_pose_format, read_folder_poses
@@ -385,6 +387,10 @@ class StereoFolderSource:
 
     def __len__(self) -> int:
         return len(self.left_paths)
+
+    def check_limits(self, limits: IngestLimits) -> None:
+        """One point per left-image pixel: limits from the image headers (no image decoded)."""
+        check_image_frames(self.root, self.left_paths, limits, with_colors=True)
 
     def frame_task(self, index: int) -> StereoFrameTask:
         """The picklable work item of frame ``index`` (for ``Executor.map(compute_stereo_frame, ...)``)."""

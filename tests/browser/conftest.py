@@ -22,6 +22,8 @@ from typing import Any
 
 import pytest
 
+from tests.conftest import create_database, drop_database, on_postgres
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -62,6 +64,7 @@ class Server:
     data_dir: Path
     log_path: Path
     process: subprocess.Popen[bytes]
+    database_url: str  # SQLite in data_dir, or the server's own database (make test-postgres)
 
     def log_tail(self, chars: int = 4000) -> str:
         try:
@@ -76,10 +79,11 @@ def _free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def _server_env(data_dir: Path) -> dict[str, str]:
+def _server_env(data_dir: Path, database_url: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("ARBORIST_")}
     env.update(
         ARBORIST_DATA_DIR=str(data_dir),
+        ARBORIST_DATABASE_URL=database_url,
         ARBORIST_EXECUTOR="serial",  # no process pool: the test machine is small
         ARBORIST_WORKER_POLL_S="0.2",
         ARBORIST_HEARTBEAT_S="0.5",
@@ -104,7 +108,12 @@ def arborist_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server
     require_browser()
     root = tmp_path_factory.mktemp("arborist-browser")
     data_dir = root / "data"
-    env = _server_env(data_dir)
+    database_url = f"sqlite:///{data_dir / 'arborist.db'}"
+    pg_name = None
+    if on_postgres():
+        pg_name = f"arborist_browser_{os.getpid()}"
+        database_url = create_database(pg_name)
+    env = _server_env(data_dir, database_url)
 
     created = subprocess.run(
         [
@@ -151,7 +160,13 @@ def arborist_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server
             stdout=log,
             stderr=subprocess.STDOUT,
         )
-    server = Server(base_url=base_url, data_dir=data_dir, log_path=log_path, process=process)
+    server = Server(
+        base_url=base_url,
+        data_dir=data_dir,
+        log_path=log_path,
+        process=process,
+        database_url=database_url,
+    )
     try:
         deadline = time.monotonic() + SERVER_START_TIMEOUT_S
         while _health(base_url) is None:
@@ -176,6 +191,8 @@ def arborist_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait(timeout=5)
+        if pg_name is not None:
+            drop_database(pg_name)
 
 
 @pytest.fixture(scope="session")

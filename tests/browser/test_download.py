@@ -37,7 +37,7 @@ def _register_export(server: Server) -> Path:
             path = folder / relative
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
-        engine = make_engine(f"sqlite:///{server.data_dir / 'arborist.db'}")
+        engine = make_engine(server.database_url)
         with Session(engine) as session:
             session.add(Dataset(name=NAME, path=f"exports/{NAME}", frame_count=1, label_count=1))
             session.commit()

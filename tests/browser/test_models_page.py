@@ -24,7 +24,7 @@ pytestmark = pytest.mark.browser
 def _register_export(server: Server) -> str:
     """A tiny KITTI export inside the server's data dir, registered as a dataset."""
     export = tiny_export(server.data_dir / "exports", "browser-tiny")
-    engine = make_engine(f"sqlite:///{server.data_dir / 'arborist.db'}")
+    engine = make_engine(server.database_url)
     with Session(engine) as session:
         session.add(
             Dataset(
@@ -97,7 +97,9 @@ def test_evaluation_page_shows_the_report_plots_and_tables(
 
     source = tmp_path / "sim"
     generate_sequence(source, SMALL_SIM)
-    runtime = Runtime.open(Settings(data_dir=arborist_server.data_dir))
+    runtime = Runtime.open(
+        Settings(data_dir=arborist_server.data_dir, database_url=arborist_server.database_url)
+    )
     try:
         with session_scope(runtime.engine) as session:
             sequence = ingest.ingest_sequence(
