@@ -44,7 +44,14 @@ class Settings(BaseSettings):
         default=ExecutorKind.local, description="Frame-parallel executor."
     )
     executor_workers: int = Field(
-        default=0, ge=0, description="Processes for the local pool; 0 = cores."
+        default=0,
+        ge=0,
+        description="Processes for the local pool (CPUs of a local Ray instance); 0 = cores.",
+    )
+    ray_address: str | None = Field(
+        default=None,
+        description="executor=ray: the Ray cluster to connect to (e.g. 'ray://head:10001' or "
+        "'auto'); unset: a local Ray instance (or RAY_ADDRESS). See docs/scale-out.md.",
     )
     worker_in_process: bool = Field(default=True, description="Run a job worker inside `serve`.")
     worker_poll_s: float = Field(default=0.5, gt=0, description="Idle poll interval of a worker.")

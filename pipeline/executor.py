@@ -2,7 +2,10 @@
 
 Pipeline stages that work frame by frame take an :class:`Executor` and call :meth:`Executor.map`.
 ``SerialExecutor`` runs in the calling process; ``ProcessPoolExecutor`` runs on a local pool of
-processes. A Ray implementation can be added behind the same interface (chosen by settings in ``app``).
+processes; ``RayExecutor`` runs the items as tasks of a Ray cluster (the optional ``ray`` extra). The
+settings in ``app`` choose one (``ARBORIST_EXECUTOR``). Every implementation returns the results in
+input order and raises the item's own exception (type and message), so outputs and errors do not
+depend on where the work ran.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from concurrent.futures import ProcessPoolExecutor as _Pool
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from pipeline.types import ProgressCallback as ProgressCallback  # re-exported for callers
 
@@ -145,6 +148,137 @@ class ProcessPoolExecutor:
             self._pool = None
 
     def __enter__(self) -> ProcessPoolExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _call_item(fn: Callable[[T], R], item: T) -> R:
+    """The body of one Ray task (module level, so that workers import it by name)."""
+    return fn(item)
+
+
+class RayExecutor:
+    """Items as tasks on a Ray cluster: a local instance, or the cluster at ``address``.
+
+    Ray is imported on first use; ``pip install -e '.[ray]'`` installs it. When Ray is not yet
+    initialized in this process, the first :meth:`map` calls ``ray.init`` (connecting to
+    ``address``, or starting a local instance with ``num_cpus`` CPUs); an already initialized Ray
+    (a test's ``ray.init(num_cpus=2)``, a driver's own) is used as it is. The connection lives as
+    long as the process (Ray disconnects at exit); :meth:`close` only forgets the remote function.
+
+    Each item is one task; at most ``max_in_flight`` run or wait at once, which bounds the memory
+    of results, as the local pool does. The function is put into the object store once per map.
+    A task's exception is raised as the item's own exception (not Ray's wrapper), so messages are
+    the same as with the other executors. When ``on_progress`` raises (job cancellation), the
+    pending tasks are cancelled and waited for, so that nothing writes after ``map`` returns.
+
+    Workers must import this project (the same version) and see the data directory at the same
+    path: see docs/scale-out.md.
+
+    Parameters
+    ----------
+    address : str or None, default=None
+        A Ray cluster address (``"ray://head:10001"``, ``"head:6379"`` or ``"auto"``); None starts
+        a local instance (or uses ``RAY_ADDRESS`` when that is set, as ``ray.init`` does).
+    num_cpus : int, default=0
+        CPUs of a local instance that this executor starts; 0 means ``os.cpu_count()``. Ignored
+        when connecting to a cluster.
+    max_in_flight : int, default=0
+        Tasks submitted ahead of completion; 0 means twice the cluster's CPUs.
+    """
+
+    def __init__(
+        self, address: str | None = None, *, num_cpus: int = 0, max_in_flight: int = 0
+    ) -> None:
+        if num_cpus < 0:
+            raise ValueError(f"num_cpus must be >= 0, got {num_cpus}")
+        if max_in_flight < 0:
+            raise ValueError(f"max_in_flight must be >= 0, got {max_in_flight}")
+        self.address = address or None
+        self.num_cpus = num_cpus
+        self.max_in_flight = max_in_flight
+        self._remote: Any = None
+
+    def _ray(self) -> Any:
+        try:
+            import ray
+        except ImportError as exc:
+            raise RuntimeError(
+                "ARBORIST_EXECUTOR=ray needs Ray, which is not installed: pip install -e '.[ray]'"
+            ) from exc
+        if not ray.is_initialized():
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if self.address is None:
+                options["num_cpus"] = self.num_cpus or os.cpu_count() or 1
+            ray.init(address=self.address, **options)
+        if self._remote is None:
+            self._remote = ray.remote(_call_item)
+        return ray
+
+    def map(
+        self,
+        fn: Callable[[T], R],
+        items: Sequence[T],
+        *,
+        on_progress: ProgressCallback | None = None,
+    ) -> list[R]:
+        total = len(items)
+        if total == 0:
+            return []
+        ray = self._ray()
+        limit = self.max_in_flight or max(2, 2 * int(ray.cluster_resources().get("CPU", 1)))
+        fn_ref = ray.put(fn)
+        results: list[R | None] = [None] * total
+        pending: dict[Any, int] = {}
+        done_count = 0
+        try:
+            for index, item in enumerate(items):
+                pending[self._remote.remote(fn_ref, item)] = index
+                if len(pending) >= limit:
+                    done_count = self._drain(ray, pending, results, done_count, total, on_progress)
+            while pending:
+                done_count = self._drain(ray, pending, results, done_count, total, on_progress)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref)
+            for ref in pending:  # wait for running tasks: nothing may write after map() returns
+                try:
+                    ray.get(ref)
+                except Exception:  # cancelled or failed: the first error is the one raised
+                    continue
+            raise
+        return results  # type: ignore[return-value]
+
+    @staticmethod
+    def _drain(
+        ray: Any,
+        pending: dict[Any, int],
+        results: list[R | None],
+        done_count: int,
+        total: int,
+        on_progress: ProgressCallback | None,
+    ) -> int:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            index = pending.pop(ref)
+            try:
+                results[index] = ray.get(ref)
+            except ray.exceptions.RayTaskError as err:
+                cause = err.cause
+                if isinstance(cause, BaseException):
+                    raise cause from None
+                raise
+            done_count += 1
+            if on_progress is not None:
+                on_progress(done_count, total)
+        return done_count
+
+    def close(self) -> None:
+        self._remote = None
+
+    def __enter__(self) -> RayExecutor:
         return self
 
     def __exit__(self, *exc: object) -> None:

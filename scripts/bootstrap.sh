@@ -34,7 +34,7 @@ fi
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 
 extra=""
-[[ $WITH_TEST == 1 ]] && extra="[dev]"
+[[ $WITH_TEST == 1 ]] && extra="[dev,ray]"
 stamp_src=$(cat pyproject.toml scripts/bootstrap.sh | sha256sum | cut -c1-16)
 stamp="$VENV/.arborist-stamp${extra:+-dev}"
 if [[ -f "$stamp" && "$(cat "$stamp")" == "$stamp_src" ]]; then

@@ -1,4 +1,4 @@
-"""The executor chosen by settings (``ARBORIST_EXECUTOR``)."""
+"""The executor chosen by settings (``ARBORIST_EXECUTOR``, ``ARBORIST_RAY_ADDRESS``)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from app.settings import ExecutorKind, Settings
-from pipeline.executor import Executor, ProcessPoolExecutor, SerialExecutor
+from pipeline.executor import Executor, ProcessPoolExecutor, RayExecutor, SerialExecutor
 
 
 def make_executor(settings: Settings) -> Executor:
@@ -14,9 +14,9 @@ def make_executor(settings: Settings) -> Executor:
         return SerialExecutor()
     if settings.executor == ExecutorKind.local:
         return ProcessPoolExecutor(settings.executor_workers)
-    raise ValueError(
-        "ARBORIST_EXECUTOR=ray is not available in this version; use 'local' or 'serial'"
-    )
+    if settings.executor == ExecutorKind.ray:
+        return RayExecutor(settings.ray_address, num_cpus=settings.executor_workers)
+    raise ValueError(f"unknown executor {settings.executor!r}; use 'local', 'serial' or 'ray'")
 
 
 @contextmanager
