@@ -82,7 +82,7 @@ def _commands() -> list[tuple[str, ...]]:
 
 def test_choices_are_listed_and_flags_have_no_metavar() -> None:
     assert "--ground <ransac|terrain>" in _help("cluster")
-    assert "--format <auto|folder|stereo|depth|pointfiles|rosbag>" in _help("ingest")
+    assert "--format <auto|folder|stereo|depth|pointfiles|rosbag|map>" in _help("ingest")
     assert "--role <admin|lead|annotator|viewer>" in _help("user", "add")
     assert "--status <queued|running|succeeded|failed|cancelled>" in _help("jobs", "list")
     simulate = _help("simulate")

@@ -46,7 +46,8 @@ def ingest(
 
     Formats: folder (calibration.yaml, poses.txt, pointcloud/), stereo (image_2/ + image_3/ or
     left/ + right/ with calib.txt or calibration.yaml), depth (depth/ PNGs), pointfiles (PLY, PCD,
-    LAS, LAZ per frame) and rosbag (ROS 1 .bag or ROS 2 folder).
+    LAS, LAZ per frame), rosbag (ROS 1 .bag or ROS 2 folder) and map (one LAS/LAZ/PLY/PCD cloud,
+    or a folder with only map.ply: a map-only recording, clustered without fuse).
     """
     from tqdm import tqdm
 
@@ -65,6 +66,7 @@ def ingest(
         bar.n = done
         bar.refresh()
 
+    warnings: list[str] = []
     try:
         with session_scope(runtime.engine) as session:
             sequence = ingest_service.ingest_sequence(
@@ -80,6 +82,7 @@ def ingest(
                 executor=executor,
                 on_progress=progress,
                 limits=runtime.settings.ingest_limits,
+                warnings=warnings,
             )
     except DomainError as exc:
         bar.close()
@@ -88,7 +91,10 @@ def ingest(
         bar.close()
         executor.close()
         runtime.close()
+    for warning in warnings:
+        typer.echo(f"warning: {warning}", err=True)
     typer.echo(
         f"ingested sequence {sequence.name} (id {sequence.id}): {sequence.frame_count} frames, "
         f"format {sequence.source_format}"
+        + (f", map of {sequence.map_point_count} points" if sequence.map_point_count else "")
     )

@@ -24,6 +24,7 @@ from app.cli import (
     pipeline_cmd,
     simulate_cmd,
     storage_cmd,
+    treemap_cmd,
     user_cmd,
 )
 from app.cli.common import (
@@ -60,6 +61,7 @@ app.command("train")(model_cmd.train)
 app.command("detect")(model_cmd.detect)
 app.command("track")(model_cmd.track)
 app.command("evaluate")(model_cmd.evaluate)
+app.command("treemap")(treemap_cmd.treemap)
 
 
 def _version(value: bool) -> None:

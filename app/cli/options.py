@@ -28,6 +28,7 @@ class IngestFormat(StrEnum):
     depth = "depth"
     pointfiles = "pointfiles"
     rosbag = "rosbag"
+    map = "map"
 
 
 class RoleName(StrEnum):

@@ -22,7 +22,7 @@ from app.services import audit
 from app.services.errors import InvalidInput, NotFound
 from app.services.exports import _calibration as sequence_calibration
 from app.services.model_runs import model_detector, ready_model
-from app.services.sequences import get_sequence
+from app.services.sequences import get_sequence, require_frames
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.baseline import BaselineConfig, detect_sequence
 from pipeline.detectors.base import (
@@ -169,6 +169,7 @@ def detect(
     checkpoint, a bad frame range raise :class:`InvalidInput` and store nothing.
     """
     sequence = get_sequence(session, sequence_id=sequence_id)
+    require_frames(sequence, command="detect")
     store = sequence_store(data_dir, sequence)
     indices = parse_frames(frames, sequence.frame_count)
     root = str(store.root)

@@ -26,7 +26,7 @@ from app.services import detection as detection_service
 from app.services import tracking as tracking_service
 from app.services.errors import InvalidInput, NotFound
 from app.services.labeling import latest_label_set
-from app.services.sequences import get_sequence
+from app.services.sequences import get_sequence, require_frames
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.detectors.base import TreeDetection
 from pipeline.evaluation.truth import FrameTruth, TruthTrees
@@ -145,6 +145,7 @@ def evaluate(
     if not models or len(set(models)) != len(models):
         raise InvalidInput("give each detector once (model names or 'baseline')")
     sequence = get_sequence(session, sequence_id=sequence_id)
+    require_frames(sequence, command="evaluate")
     truth = sequence_truth(session, data_dir=data_dir, sequence=sequence)
     detections: dict[str, dict[int, tuple[TreeDetection, ...]]] = {}
     tracking: dict[str, TrackingResult] = {}

@@ -15,7 +15,7 @@ from app.models import Cluster, Dataset, LabelSet, Sequence
 from app.services import audit
 from app.services.errors import Conflict, InvalidInput, NotFound
 from app.services.labeling import require_label_set
-from app.services.sequences import get_sequence_by_name
+from app.services.sequences import get_sequence_by_name, require_frames
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
 from pipeline.export.kitti_export import ExportSequence, export_kitti
@@ -169,6 +169,7 @@ def export_dataset(
     exports: list[ExportSequence] = []
     sequences = [get_sequence_by_name(session, name=name) for name in params.sequences]
     for sequence in sequences:
+        require_frames(sequence, command="the KITTI export")
         label_set = require_label_set(session, sequence=sequence)
         _check_fresh(session, sequence, label_set)
         store = sequence_store(data_dir, sequence)

@@ -27,8 +27,11 @@ from pipeline.executor import Executor
 from pipeline.ingest.confine import check_confined
 from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.open import open_source
-from pipeline.ingest.run import IngestSummary, ingest_source
+from pipeline.ingest.run import IngestSummary, ingest_map, ingest_source
 from pipeline.ingest.source import SequenceSource
+from pipeline.io.arraystore import ArrayStore
+from pipeline.io.formats.map_cloud import MapCloudSource
+from pipeline.io.layout import MAP_POINTS_KEY
 
 log = logging.getLogger(__name__)
 
@@ -135,8 +138,15 @@ def ingest_sequence(
     on_progress: ProgressCallback | None = None,
     allowed_roots: list[Path] | None = None,
     limits: IngestLimits | None = None,
+    warnings: list[str] | None = None,
 ) -> Sequence:
     """Ingest the recording at ``path`` as sequence ``name``. Commits once, at the end.
+
+    A map-only recording (format ``map``: one LAS/LAZ/PLY/PCD cloud, or a folder with only a
+    ``map.ply``) becomes a sequence without frames whose map is that cloud (copied into the
+    store). A recording with frames and a ``map.ply`` gets the map copied too, for
+    ``fuse --provided``. Optional files that cannot be used (a broken ``map.ply``) are left out
+    with a warning, appended to ``warnings`` (and recorded in the audit event), never a refusal.
 
     With ``allowed_roots`` (API-launched ingests) ``path`` must lie inside one of them and every
     file of the recording must resolve inside that folder; without (the CLI) every file must
@@ -162,12 +172,16 @@ def ingest_sequence(
     final: Path | None = None
     try:
         try:
-            summary = ingest_source(
-                source, staging, executor=executor, on_progress=on_progress, limits=limits
-            )
+            if isinstance(source, MapCloudSource):
+                summary = ingest_map(source, staging, limits=limits)
+            else:
+                summary = ingest_source(
+                    source, staging, executor=executor, on_progress=on_progress, limits=limits
+                )
         except ValueError as exc:
             raise InvalidInput(safe_message(exc)) from exc
-        sequence = _add_rows(session, data, source, summary, actor_id)
+        notes = [safe_message(ValueError(w)) for w in summary.warnings]
+        sequence = _add_rows(session, data, source, summary, actor_id, staging, notes)
         final = sequences_dir / str(sequence.id)
         if final.exists():  # left behind by a deleted sequence whose id SQLite reused
             shutil.move(
@@ -190,6 +204,10 @@ def ingest_sequence(
         summary.frame_count,
         summary.total_points,
     )
+    for note in notes:
+        log.warning("ingest of %s: %s", sequence.name, note)
+    if warnings is not None:
+        warnings.extend(notes)
     return sequence
 
 
@@ -199,6 +217,8 @@ def _add_rows(
     source: SequenceSource,
     summary: IngestSummary,
     actor_id: int | None,
+    staging: Path,
+    notes: list[str],
 ) -> Sequence:
     calibration = {}
     if source.calibration is not None:
@@ -216,6 +236,7 @@ def _add_rows(
             "frame_count": summary.frame_count,
             "status": SequenceStatus.ready,
             "created_by_id": actor_id,
+            **_map_columns(source, summary, staging),
         },
     )
     session.add(sequence)
@@ -247,9 +268,27 @@ def _add_rows(
             "frames": summary.frame_count,
             "points": summary.total_points,
             "ground_truth": list(summary.ground_truth_files),
+            "map_file": summary.map_file,
+            "warnings": notes,
         },
     )
     return sequence
+
+
+def _map_columns(source: SequenceSource, summary: IngestSummary, staging: Path) -> dict[str, Any]:
+    """A map-only recording's map columns: it is ready to cluster without ``fuse``."""
+    if not isinstance(source, MapCloudSource):
+        return {}
+    info = ArrayStore(staging).info(MAP_POINTS_KEY)
+    return {
+        "map_point_count": summary.map_points,
+        "map_params": {
+            "source": "map_file",
+            "map_file": summary.map_file,
+            "origin_m": list(summary.map_origin_m),
+            "sha256": info.sha256,
+        },
+    }
 
 
 def enqueue_ingest(

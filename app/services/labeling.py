@@ -15,7 +15,7 @@ from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import InvalidInput, NotFound
 from app.services.review_labels import load_run
-from app.services.sequences import get_sequence
+from app.services.sequences import get_sequence, require_frames
 from app.services.storage import (
     ProgressCallback,
     current_labels_key,
@@ -86,6 +86,7 @@ def _label_inputs(
     session: Session, *, data_dir: Path, sequence_id: int, params: LabelParams
 ) -> _LabelInputs:
     sequence = get_sequence(session, sequence_id=sequence_id)
+    require_frames(sequence, command="labels")
     if params.require_review_complete and not sequence.review_complete:
         raise InvalidInput(f"the review of {sequence.name!r} is not marked complete")
     run = latest_cluster_set(session, sequence_id=sequence_id)
@@ -333,6 +334,7 @@ def sparsify_sequence(
     a failed pass the sequence has none.
     """
     sequence = get_sequence(session, sequence_id=sequence_id)
+    require_frames(sequence, command="sparsify")
     store = sequence_store(data_dir, sequence)
     config = _sparsify_config(params)
     calib = sequence.calibration

@@ -12,9 +12,11 @@ from sqlmodel import Session
 from app.models import Sequence, utcnow
 from app.services import audit
 from app.services.errors import InvalidInput
-from app.services.sequences import get_sequence
+from app.services.sequences import get_sequence, is_map_only, require_frames
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
+from pipeline.io.arraystore import ArrayStore
+from pipeline.io.formats.map_cloud import PROVIDED_COLORS_KEY, PROVIDED_POINTS_KEY
 from pipeline.io.frames import StoredFrames
 from pipeline.io.layout import MAP_COLORS_KEY, MAP_POINTS_KEY, POSES_KEY, POSES_REFINED_KEY
 from pipeline.io.pointfiles import read_map_ply
@@ -116,13 +118,20 @@ def fuse_sequence(
     besides the parameters. Without it a stale ``trajectory/poses_refined`` is deleted.
     """
     sequence = get_sequence(session, sequence_id=sequence_id)
+    if is_map_only(sequence):
+        raise InvalidInput(
+            f"{sequence.name!r} is a map-only recording: its map is the ingested cloud, there are "
+            "no camera frames to fuse; cluster it directly"
+        )
+    require_frames(sequence, command="fuse")
     if params.refine_poses and params.use_provided_map:
         raise InvalidInput("refine_poses needs the frames; it cannot be used with use_provided_map")
     store = sequence_store(data_dir, sequence)
     refined_poses: np.ndarray | None = None
     with storage_errors():
+        has_provided = store.exists(PROVIDED_POINTS_KEY)
         if params.use_provided_map:
-            points, colors = _provided_map(Path(sequence.source))
+            points, colors = _provided_map(store, Path(sequence.source))
             used: dict[str, Any] = {"source": "provided"}
         else:
             config = fusion_config(params)
@@ -155,9 +164,13 @@ def fuse_sequence(
             points, colors = fused.points, fused.colors
             used = {"source": "fused", "frames_used": fused.frames_used, **refined}
         if len(points) < 3:
-            raise InvalidInput(
-                f"the map of {sequence.name!r} has {len(points)} points; check the range limits"
-            )
+            hint = "check the range limits"
+            if has_provided and not params.use_provided_map:
+                hint = (
+                    "the recording has its own map (map.ply): use it with "
+                    f"`arborist fuse {sequence.name} --provided`, or check the range limits"
+                )
+            raise InvalidInput(f"the map of {sequence.name!r} has {len(points)} points; {hint}")
         info = store.write(MAP_POINTS_KEY, np.ascontiguousarray(points, dtype=np.float32))
         if colors is not None:
             store.write(MAP_COLORS_KEY, np.ascontiguousarray(colors, dtype=np.uint8))
@@ -204,7 +217,13 @@ def _two_pass_progress(
     return first, second
 
 
-def _provided_map(source: Path) -> tuple[np.ndarray, np.ndarray | None]:
+def _provided_map(store: ArrayStore, source: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """The provided map copied into the store at ingest; sequences ingested before maps were
+    copied read it from the recording's folder (``source``), as they always did."""
+    if store.exists(PROVIDED_POINTS_KEY):
+        points = np.asarray(store.read(PROVIDED_POINTS_KEY))
+        colors = store.read(PROVIDED_COLORS_KEY) if store.exists(PROVIDED_COLORS_KEY) else None
+        return points, None if colors is None else np.asarray(colors)
     for name in MAP_FILES:
         path = source / name
         if path.is_file():
@@ -212,7 +231,10 @@ def _provided_map(source: Path) -> tuple[np.ndarray, np.ndarray | None]:
                 return read_map_ply(path)
             except ValueError as exc:
                 raise InvalidInput(str(exc)) from exc
-    raise InvalidInput(f"{source}: no provided map ({' or '.join(MAP_FILES)})")
+    raise InvalidInput(
+        f"no provided map ({' or '.join(MAP_FILES)}): none was stored at ingest and {source} "
+        "holds none"
+    )
 
 
 class FuseJobParams(BaseModel):

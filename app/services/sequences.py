@@ -141,6 +141,24 @@ def list_frames(
     return list(session.exec(query))
 
 
+MAP_ONLY_FORMAT = "map"
+"""``Sequence.source_format`` of a map-only recording (a cloud file without camera frames)."""
+
+
+def is_map_only(sequence: Sequence) -> bool:
+    """True for a map-only recording: its map is the ingested cloud and it has no frames."""
+    return sequence.source_format == MAP_ONLY_FORMAT
+
+
+def require_frames(sequence: Sequence, *, command: str) -> None:
+    """InvalidInput, in one sentence, when ``command`` needs camera frames the sequence lacks."""
+    if is_map_only(sequence) or sequence.frame_count == 0:
+        raise InvalidInput(
+            f"{command} needs camera frames, and {sequence.name!r} is a map-only recording "
+            "without them: cluster it, review it and export its trees with `arborist treemap`"
+        )
+
+
 def get_sequence_by_name(session: Session, *, name: str) -> Sequence:
     sequence = session.exec(select(Sequence).where(Sequence.name == name)).first()
     if sequence is None:

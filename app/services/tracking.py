@@ -25,7 +25,7 @@ from app.services import audit
 from app.services import detection as detection_service
 from app.services.errors import InvalidInput, NotFound
 from app.services.exports import _calibration as sequence_calibration
-from app.services.sequences import get_sequence
+from app.services.sequences import get_sequence, require_frames
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
 from pipeline.io.kitti import calib_from_intrinsics
@@ -165,6 +165,7 @@ def track(
     """Track the latest detection run of ``model`` (detecting first when none). Commits."""
     params = params or TrackerParams()
     sequence = get_sequence(session, sequence_id=sequence_id)
+    require_frames(sequence, command="track")
     detections = _detection_run(
         session, data_dir=data_dir, sequence=sequence, model=model, actor_id=actor_id,
         executor=executor, on_progress=on_progress, job_id=job_id,

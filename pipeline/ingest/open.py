@@ -12,6 +12,7 @@ import numpy.typing as npt
 
 from pipeline.ingest.limits import IngestLimits, check_frame_headers
 from pipeline.ingest.source import Calibration, Frame, SequenceSource
+from pipeline.io.formats.map_cloud import MAP_CLOUD_FILES, MapCloudSource, find_map_cloud
 from pipeline.io.sequence_files import check_frame_file
 from pipeline.io.sequence_folder import (
     CALIBRATION_FILE,
@@ -20,7 +21,7 @@ from pipeline.io.sequence_folder import (
     read_sequence_folder,
 )
 
-FORMATS = ("folder", "stereo", "depth", "pointfiles", "rosbag")
+FORMATS = ("folder", "stereo", "depth", "pointfiles", "rosbag", "map")
 POINT_SUFFIXES = (".ply", ".pcd", ".las", ".laz")
 
 
@@ -86,9 +87,11 @@ class FolderSource:
 def detect_format(path: Path) -> str:
     """The format of ``path`` (see :data:`FORMATS`); ``ValueError`` when none matches.
 
-    In order: a sequence folder (``calibration.yaml`` and ``pointcloud/``); a ROS 1 ``.bag`` file or a
-    ROS 2 bag folder (``metadata.yaml``); stereo pairs (``image_2/`` + ``image_3/`` or ``left/`` +
-    ``right/``); depth images (``depth/``); a folder of per-frame ``.ply``/``.pcd``/``.las``/``.laz``.
+    In order: a single ``.las``/``.laz``/``.ply``/``.pcd`` file is a map-only recording (``map``); a
+    sequence folder (``calibration.yaml`` and ``pointcloud/``); a ROS 1 ``.bag`` file or a ROS 2 bag
+    folder (``metadata.yaml``); stereo pairs (``image_2/`` + ``image_3/`` or ``left/`` + ``right/``);
+    depth images (``depth/``); a folder of per-frame ``.ply``/``.pcd``/``.las``/``.laz``; a folder
+    holding only a ``map.ply`` (or ``map.obj``) is a map-only recording too.
     """
     p = Path(path)
     if not p.exists():
@@ -96,7 +99,12 @@ def detect_format(path: Path) -> str:
     if p.is_file():
         if p.suffix == ".bag":
             return "rosbag"
-        raise ValueError(f"{p}: unknown recording file (expected a ROS 1 .bag)")
+        if p.suffix.lower() in POINT_SUFFIXES:
+            return "map"
+        raise ValueError(
+            f"{p}: unknown recording file (expected a ROS 1 .bag, or a {', '.join(POINT_SUFFIXES)} "
+            "map cloud)"
+        )
     if (p / CALIBRATION_FILE).is_file() and (p / POINTCLOUD_DIR).is_dir():
         return "folder"
     if (p / "metadata.yaml").is_file():
@@ -107,12 +115,16 @@ def detect_format(path: Path) -> str:
         return "stereo"
     if (p / "depth").is_dir():
         return "depth"
-    if any(f.suffix.lower() in POINT_SUFFIXES and f.name != "map.ply" for f in p.iterdir()):
+    if any(
+        f.suffix.lower() in POINT_SUFFIXES and f.name not in MAP_CLOUD_FILES for f in p.iterdir()
+    ):
         return "pointfiles"
+    if find_map_cloud(p) is not None:
+        return "map"
     raise ValueError(
         f"{p}: unknown recording format (expected a sequence folder with {CALIBRATION_FILE} and "
-        f"{POINTCLOUD_DIR}/, stereo image folders, a depth/ folder, per-frame point files or a "
-        f"ROS bag; supported: {', '.join(FORMATS)})"
+        f"{POINTCLOUD_DIR}/, stereo image folders, a depth/ folder, per-frame point files, a ROS "
+        f"bag, or a map cloud file or map.ply; supported: {', '.join(FORMATS)})"
     )
 
 
@@ -147,12 +159,22 @@ def _open_rosbag(p: Path, limits: IngestLimits, **options: Any) -> SequenceSourc
     return RosbagSource(p, **options)
 
 
+def _open_map(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
+    path = p if p.is_file() else find_map_cloud(p)
+    if path is None:
+        raise ValueError(f"{p}: no map cloud ({' or '.join(MAP_CLOUD_FILES)}) in the folder")
+    if path.suffix.lower() not in (*POINT_SUFFIXES, ".obj"):
+        raise ValueError(f"{path}: a map cloud must be one of {', '.join(POINT_SUFFIXES)}")
+    return MapCloudSource(path, limits=limits)
+
+
 OPTIONS: dict[str, frozenset[str]] = {
     "folder": frozenset(),
     "stereo": frozenset({"pose_convention", "rate_hz", "sgbm"}),
     "depth": frozenset({"depth_scale", "max_depth_m", "poses_file", "pose_convention", "rate_hz"}),
     "pointfiles": frozenset({"poses_path"}),
     "rosbag": frozenset({"cloud_topic", "pose_topic", "frame_id", "max_time_gap_s"}),
+    "map": frozenset(),
 }
 
 _OPENERS: dict[str, Callable[..., SequenceSource]] = {
@@ -161,6 +183,7 @@ _OPENERS: dict[str, Callable[..., SequenceSource]] = {
     "depth": _open_depth,
     "pointfiles": _open_pointfiles,
     "rosbag": _open_rosbag,
+    "map": _open_map,
 }
 
 

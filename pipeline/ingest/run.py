@@ -14,7 +14,22 @@ from pipeline.executor import Executor, SerialExecutor
 from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.source import SequenceSource
 from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAX_FRAME_INDEX, POSES_KEY, TIMESTAMPS_KEY
+from pipeline.io.formats.map_cloud import (
+    PROVIDED_COLORS_KEY,
+    PROVIDED_POINTS_KEY,
+    SHIFT_ABOVE_M,
+    MapCloud,
+    MapCloudSource,
+    find_map_cloud,
+    read_map_cloud,
+)
+from pipeline.io.layout import (
+    MAP_COLORS_KEY,
+    MAP_POINTS_KEY,
+    MAX_FRAME_INDEX,
+    POSES_KEY,
+    TIMESTAMPS_KEY,
+)
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -43,11 +58,24 @@ class IngestSummary:
         Finite points over all frames.
     ground_truth_files : tuple of str
         Ground-truth files copied into the store (relative paths).
+    map_points : int
+        Points of the map stored with the recording: a map-only recording's map (``map/points``),
+        or the provided ``map.ply`` of a recording with frames (``provided/points``); 0: none.
+    map_origin_m : tuple of 3 float
+        A map-only recording's origin (see :mod:`pipeline.io.formats.map_cloud`).
+    map_file : str
+        Name of the map file that was copied, "" when none.
+    warnings : tuple of str
+        Optional files that were left out, each with the reason (the recording is kept).
     """
 
     frames: tuple[FrameStats, ...]
     total_points: int
     ground_truth_files: tuple[str, ...]
+    map_points: int = 0
+    map_origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    map_file: str = ""
+    warnings: tuple[str, ...] = ()
 
     @property
     def frame_count(self) -> int:
@@ -151,6 +179,22 @@ def ingest_source(
         int(np.prod(s.shape)) * (4 + (1 if s.has_colors else 0)) for s in stats
     )  # float32 points, uint8 colours
     bounds.check_recording_bytes(source.root, stored_bytes)
+    provided = find_map_cloud(Path(source.root)) if Path(source.root).is_dir() else None
+    provided_points = 0
+    warnings: list[str] = []
+    if provided is not None:  # copied now: the recording's folder is never read again
+        try:
+            cloud = read_map_cloud(provided, bounds)
+            if cloud.origin_m != (0.0, 0.0, 0.0):
+                raise ValueError(
+                    f"{provided}: coordinates beyond {SHIFT_ABOVE_M:.0f} m; a provided map must "
+                    "be in the world frame of the recording's poses"
+                )
+        except ValueError as exc:  # optional: the frames are ingested, the map is left out
+            warnings.append(f"provided map left out: {exc}")
+        else:
+            _write_map(store, PROVIDED_POINTS_KEY, PROVIDED_COLORS_KEY, cloud)
+            provided_points = len(cloud.points)
     copied = []
     for rel in GROUND_TRUTH_FILES:
         src = Path(source.root) / rel
@@ -163,4 +207,58 @@ def ingest_source(
         frames=tuple(stats),
         total_points=sum(s.point_count for s in stats),
         ground_truth_files=tuple(copied),
+        map_points=provided_points,
+        map_file=provided.name if provided is not None and provided_points else "",
+        warnings=tuple(warnings),
+    )
+
+
+def _write_map(store: ArrayStore, points_key: str, colors_key: str, cloud: MapCloud) -> None:
+    store.write(points_key, cloud.points)
+    if cloud.colors is not None:
+        store.write(colors_key, cloud.colors)
+
+
+def ingest_map(
+    source: MapCloudSource, store_root: Path, *, limits: IngestLimits | None = None
+) -> IngestSummary:
+    """Store a map-only recording: its cloud becomes the store's ``map/points`` (and colours).
+
+    Parameters
+    ----------
+    source : MapCloudSource
+        The opened cloud file.
+    store_root : Path
+        Must not exist yet (the caller renames it into place after success).
+    limits : IngestLimits, default=the source's
+        Bytes of the stored map and coordinate bounds.
+
+    Returns
+    -------
+    IngestSummary
+        No frames; ``total_points`` and ``map_points`` are the map's points, ``map_origin_m`` its
+        origin, ``map_file`` the file's name. Empty trajectory arrays (0 poses) are stored.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, for an unreadable, empty or too large cloud.
+    """
+    bounds = limits or source.limits
+    cloud = read_map_cloud(source.path, bounds)
+    root = Path(store_root)
+    if root.exists():
+        raise ValueError(f"{root}: ingest target already exists")
+    root.mkdir(parents=True)
+    store = ArrayStore(root)
+    store.write(POSES_KEY, np.zeros((0, 4, 4), dtype=np.float64))
+    store.write(TIMESTAMPS_KEY, np.zeros(0, dtype=np.float64))
+    _write_map(store, MAP_POINTS_KEY, MAP_COLORS_KEY, cloud)
+    return IngestSummary(
+        frames=(),
+        total_points=len(cloud.points),
+        ground_truth_files=(),
+        map_points=len(cloud.points),
+        map_origin_m=cloud.origin_m,
+        map_file=source.path.name,
     )

@@ -45,7 +45,9 @@ __all__ = [
     "MAP_FILE",
     "POINT_FILE_EXTENSIONS",
     "PointFileFolderSource",
+    "cloud_header_point_count",
     "natural_key",
+    "read_cloud_file",
     "read_map_ply",
     "read_point_file",
 ]
@@ -83,6 +85,38 @@ def read_point_file(path: Path) -> Frame:
         Naming the file, for a missing file, an unknown extension, an unreadable or empty file.
     """
     path = Path(path)
+    points64, colors = read_cloud_file(path)
+    points = np.ascontiguousarray(points64, dtype=np.float32)
+    try:
+        return Frame(points=points, colors=colors)
+    except ValueError as exc:  # pragma: no cover - shapes and dtypes are built above
+        raise ValueError(f"{path}: {exc}") from exc
+
+
+def read_cloud_file(
+    path: Path,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8] | None]:
+    """Read any point file (``.ply``, ``.pcd``, ``.las``, ``.laz``) at full precision.
+
+    Parameters
+    ----------
+    path : Path
+        The file; the extension (case-insensitive) picks the reader.
+
+    Returns
+    -------
+    points : ndarray of shape (N, 3), float64
+        Coordinates as stored (LAS: scale and offset applied), metres; georeferenced clouds keep
+        their precision (float32 would round UTM coordinates to decimetres).
+    colors : ndarray of shape (N, 3), uint8, or None
+        RGB colours when the file has them (see the module docstring for 16-bit LAS colours).
+
+    Raises
+    ------
+    ValueError
+        Naming the file, for a missing file, an unknown extension, an unreadable or empty file.
+    """
+    path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in POINT_FILE_EXTENSIONS:
         raise ValueError(
@@ -92,13 +126,40 @@ def read_point_file(path: Path) -> Frame:
     if not path.is_file():
         raise ValueError(f"{path}: missing point file")
     if suffix in _LAS_EXTENSIONS:
-        points, colors = _read_las(path)
-    else:
-        points, colors = _read_open3d(path, fmt=suffix[1:])
+        return _read_las(path)
+    points, colors = _read_open3d(path, fmt=suffix[1:])
+    return points.astype(np.float64), colors
+
+
+def cloud_header_point_count(path: Path) -> int | None:
+    """The point count a point file's header claims, read without loading the points.
+
+    LAS/LAZ: the header's point count; PLY: ``element vertex N``; PCD: ``POINTS N``. None when the
+    header does not say (the caller then checks after reading). ``ValueError`` naming the file
+    for an unreadable LAS header.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in _LAS_EXTENSIONS:
+        import laspy
+
+        try:
+            with laspy.open(path) as reader:
+                return int(reader.header.point_count)
+        except (laspy.errors.LaspyException, OSError, ValueError) as exc:
+            raise ValueError(f"{path}: not a readable LAS/LAZ file ({exc})") from exc
     try:
-        return Frame(points=points, colors=colors)
-    except ValueError as exc:  # pragma: no cover - shapes and dtypes are built above
-        raise ValueError(f"{path}: {exc}") from exc
+        with path.open("rb") as handle:
+            head = handle.read(4096)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc})") from exc
+    for raw in head.split(b"\n")[:64]:
+        words = raw.strip().split()
+        if suffix == ".ply" and words[:2] == [b"element", b"vertex"] and len(words) == 3:
+            return int(words[2]) if words[2].isdigit() else None
+        if suffix == ".pcd" and words[:1] == [b"POINTS"] and len(words) == 2:
+            return int(words[1]) if words[1].isdigit() else None
+    return None
 
 
 def read_map_ply(path: Path) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8] | None]:
@@ -156,7 +217,7 @@ def _read_open3d(
     return np.ascontiguousarray(points), colors
 
 
-def _read_las(path: Path) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8] | None]:
+def _read_las(path: Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8] | None]:
     import laspy
 
     try:
@@ -164,7 +225,7 @@ def _read_las(path: Path) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8
     except (laspy.errors.LaspyException, OSError, ValueError, RuntimeError) as exc:
         raise ValueError(f"{path}: not a readable LAS/LAZ file ({exc})") from exc
     points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)]).astype(
-        np.float32
+        np.float64
     )
     if len(points) == 0:
         raise ValueError(f"{path}: no points")

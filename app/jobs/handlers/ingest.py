@@ -16,6 +16,7 @@ def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
     settings = ctx.settings
     path = ingest_service.check_import_path(Path(params.path), settings.allowed_import_roots)
     ctx.progress(0.0, f"reading {path}", force=True)
+    warnings: list[str] = []
     with executor_scope(settings) as executor, session_scope(ctx.engine) as session:
         sequence = ingest_service.ingest_sequence(
             session,
@@ -31,5 +32,11 @@ def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
             on_progress=ctx.progress_callback(0.0, 0.99),
             allowed_roots=settings.allowed_import_roots,
             limits=settings.ingest_limits,
+            warnings=warnings,
         )
-    return {"sequence_id": sequence.id, "name": sequence.name, "frames": sequence.frame_count}
+    return {
+        "sequence_id": sequence.id,
+        "name": sequence.name,
+        "frames": sequence.frame_count,
+        "warnings": warnings,
+    }
