@@ -24,6 +24,7 @@ from app.api.routes import (
     review,
     review_view,
     sequences,
+    tasks,
     users,
 )
 from app.api.routes.review_view import LazyReviewHub, ReviewHubPort
@@ -93,7 +94,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
     )
     for module in (
         health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit,
-        models, evaluations,
+        models, evaluations, tasks,
     ):  # fmt: skip
         app.include_router(module.router)
     _mount_dashboard(app)

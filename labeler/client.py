@@ -86,10 +86,7 @@ class ClientSession:
             state = self.state
             info = self.selected_info()
             p = state.progress
-            total = p.reviewed + p.remaining
-            text = f"reviewed {p.reviewed} / total {total}"
-            if p.candidate:
-                text += f" ({p.candidate} candidates)"
+            text = p.summary  # the one count: the dashboard and the demo say the same
             history = [] if info is None else history_lines(self.scene.engine, cluster_id=info.id)
             return PanelState(
                 selected=info,

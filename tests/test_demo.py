@@ -8,6 +8,7 @@ from app.cli.demo import DEMO_SEQUENCE, prepare_admin, prepare_plot
 from app.runtime import Runtime
 from app.services import auth, clustering
 from app.services import sequences as sequence_service
+from app.services.review_progress import review_progress
 from tests.support.pipeline import SMALL_SIM
 
 
@@ -19,7 +20,8 @@ def test_demo_plot_is_prepared_once(runtime: Runtime, session: Session) -> None:
     assert sequence.map_point_count > 0
     run = clustering.latest_cluster_set(session, sequence_id=sequence.id or 0)
     assert run is not None
-    assert said[-1].startswith("demo plot ready:")
+    progress = review_progress(session, sequence_id=sequence.id or 0)
+    assert said[-1] == f"demo plot ready: {progress.summary}"
     said.clear()
     prepare_plot(runtime, said.append, sim=SMALL_SIM)
     assert said == [f"demo plot {DEMO_SEQUENCE!r} is ready (sequence {sequence.id})"]

@@ -256,25 +256,25 @@ def test_undo_redo_and_progress(
     session: Session, scene: SequenceScene, toy: ToyRun, ann: User
 ) -> None:
     s, view = _session(scene, ann)
-    assert s.panel().progress_text == "reviewed 0 / total 3"
+    assert s.panel().progress_text == "3 of 3 clusters not reviewed"
     assert not s.undo() and "nothing to undo" in view.last[1]
     s.select(toy.a)
     s.accept()
-    assert s.panel().progress_text == "reviewed 1 / total 3"
+    assert s.panel().progress_text == "2 of 3 clusters not reviewed"
     assert s.undo()
     assert view.last == ("Undone", view.last[1], "ok") and "cluster.accept" in view.last[1]
     assert _row(session, toy.a).status == ClusterStatus.proposed
-    assert s.panel().progress_text == "reviewed 0 / total 3"
+    assert s.panel().progress_text == "3 of 3 clusters not reviewed"
     assert s.redo() and _row(session, toy.a).status == ClusterStatus.accepted
     history = s.panel().history  # newest first, from the audit log
     assert [line.split(" ", 2)[2] for line in history] == [
         "ann review.redo", "ann review.undo", "ann cluster.accept"]  # fmt: skip
     assert not s.mark_review_complete()  # B and D are proposed still
-    assert "not reviewed yet" in view.last[1]
+    assert "2 of 3 clusters not reviewed in 'toy'" in view.last[1]
     for cid in (toy.b, toy.d):
         s.select(cid)
         s.delete()
-    assert s.panel().progress_text == "reviewed 3 / total 3"
+    assert s.panel().progress_text == "all 3 clusters reviewed"
     assert s.mark_review_complete() and s.panel().review_complete
     seq = session.get(Sequence, toy.sequence_id)
     assert seq is not None
@@ -388,13 +388,13 @@ def test_changes_from_elsewhere_reach_every_listener(
     assert scene.poll_once()
     assert scene.state.clusters[toy.a].status == ClusterStatus.accepted
     for view in (v1, v2):
-        assert view.panels[-1].progress_text == "reviewed 1 / total 3"
+        assert view.panels[-1].progress_text == "2 of 3 clusters not reviewed"
     assert v2.panels[-1].selected is not None and v2.panels[-1].selected.status == "accepted"
     # a commit by one client reaches the other through the watcher as well
     s1.select(toy.b)
     s1.delete()
     assert scene.poll_once()
-    assert v2.panels[-1].progress_text == "reviewed 2 / total 3"
+    assert v2.panels[-1].progress_text == "1 of 3 clusters not reviewed"
     s1.close()
     s2.close()
     assert not scene.poll_once()

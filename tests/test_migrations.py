@@ -31,6 +31,7 @@ TABLES = {
     "detection_run",
     "track_run",
     "evaluation",
+    "review_task",
 }
 
 

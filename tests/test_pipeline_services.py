@@ -54,15 +54,25 @@ def test_cluster_review_labels_sparsify_export(
     )  # fmt: skip
     assert label_set.box_count > 0
     assert label_set.frame_count == sequence.frame_count
+    # Every proposed cluster is decided, but nobody marked the review complete: made, with a warning.
+    assert label_set.params["review_warning"].startswith(
+        f"review of {sequence.name!r} is not marked complete (all {len(proposed)} clusters reviewed"
+    )
     total = labeling.sparsify_sequence(
         session, data_dir=data_dir, sequence_id=sequence.id or 0,
         params=labeling.SparsifyParams(), actor_id=None,
     )  # fmt: skip
     assert total > 0
     out = data_dir / "exports" / "export"  # exports go inside the data directory's exports/
+    strict = exports.ExportParams(name="ds1", sequences=[sequence.name], out_dir=str(out),
+                                  require_review=True)  # fmt: skip
+    with pytest.raises(InvalidInput, match=r"is not marked complete .*; refused because"):
+        exports.export_dataset(session, data_dir=data_dir, params=strict, actor_id=None)
+    assert not out.exists()
     params = exports.ExportParams(name="ds1", sequences=[sequence.name], out_dir=str(out))
     dataset = exports.export_dataset(session, data_dir=data_dir, params=params, actor_id=None)
     assert dataset.frame_count == sequence.frame_count
+    assert dataset.params["review_warnings"] == [label_set.params["review_warning"]]
     velodyne = sorted((out / "training" / "velodyne").glob("*.bin"))
     assert len(velodyne) == sequence.frame_count
     assert read_velodyne(velodyne[0]).shape[1] == 4

@@ -185,7 +185,7 @@ def test_progress_and_review_complete(
     progress = review.review_progress(session, sequence_id=toy.sequence_id)
     assert progress.model_dump(exclude={"sequence_id", "cluster_set_id"}) == {
         "review_complete": False, "proposed": 3, "accepted": 0, "deleted": 0, "candidate": 0,
-        "reviewed": 0, "remaining": 3,
+        "reviewed": 0, "remaining": 3, "total": 3, "summary": "3 of 3 clusters not reviewed",
     }  # fmt: skip
     _accept(session, toy.a, ann)
     b = review.get_cluster(session, cluster_id=toy.b)
@@ -195,7 +195,7 @@ def test_progress_and_review_complete(
     assert (progress.accepted, progress.deleted, progress.reviewed, progress.remaining) == (
         1, 1, 2, 1,
     )  # fmt: skip
-    with pytest.raises(Conflict, match="1 proposed cluster") as refused:
+    with pytest.raises(Conflict, match="1 of 3 clusters not reviewed in 'toy'") as refused:
         review.set_review_complete(session, sequence_id=toy.sequence_id, complete=True,
                                    actor_id=ann.id, actor_role=ANN)  # fmt: skip
     assert refused.value.current is not None and refused.value.current["remaining"] == 1
@@ -206,10 +206,12 @@ def test_progress_and_review_complete(
     undone = review.set_review_complete(session, sequence_id=toy.sequence_id, complete=False,
                                         actor_id=ann.id, actor_role=ANN)  # fmt: skip
     assert not undone.review_complete
-    with pytest.raises(InvalidInput, match="review of 'toy' is not marked complete"):
+    with pytest.raises(
+        InvalidInput, match="review of 'toy' is incomplete: 1 of 3 clusters not reviewed; refused"
+    ):
         labeling.generate_labels(session, data_dir=runtime.settings.data_dir,
                                  sequence_id=toy.sequence_id,
-                                 params=labeling.LabelParams(require_review_complete=True),
+                                 params=labeling.LabelParams(require_review=True),
                                  actor_id=None)  # fmt: skip
     # merged-away clusters are not counted
     review.merge_clusters(session, data_dir=runtime.settings.data_dir, keep_id=toy.d,

@@ -19,6 +19,7 @@ from app.services import sequences as sequence_service
 from app.services import users as user_service
 from app.services.errors import NotFound
 from app.services.passwords import generate_password
+from app.services.review_progress import review_progress
 from app.services.storage import ProgressCallback
 from app.settings import get_settings
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence
@@ -141,7 +142,8 @@ def prepare_plot(runtime: Runtime, say: Callable[[str], None], sim: SimConfig = 
             )
         finally:
             executor.close()
-        say(f"demo plot ready: {run.cluster_count} clusters to review")
+        progress = review_progress(session, sequence_id=run.sequence_id)
+        say(f"demo plot ready: {progress.summary}")  # the dashboard and the review panel say it too
 
 
 def prepare_demo(

@@ -24,6 +24,7 @@ from app.cli import (
     pipeline_cmd,
     simulate_cmd,
     storage_cmd,
+    task_cmd,
     user_cmd,
 )
 from app.cli.common import (
@@ -47,6 +48,7 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.add_typer(storage_cmd.app, name="storage")
+app.add_typer(task_cmd.app, name="task")
 app.command("ingest")(ingest_cmd.ingest)
 app.command("simulate")(simulate_cmd.simulate)
 app.command("fuse")(pipeline_cmd.fuse)

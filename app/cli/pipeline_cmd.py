@@ -218,7 +218,11 @@ def labels(
         int, typer.Option(help="Frame points a box must contain (0 turns the check off).")
     ] = opt.LABELS_MIN_POINTS_INSIDE,
     require_review: Annotated[
-        bool, typer.Option("--require-review", help="Refuse unless the review is complete.")
+        bool,
+        typer.Option(
+            "--require-review",
+            help="Refuse while the review is incomplete (else warn how much is left).",
+        ),
     ] = False,
     sparsify: Annotated[
         bool,
@@ -233,10 +237,10 @@ def labels(
 
     label_params = build_params(
         labeling_service.LabelParams,
-        {"require_review_complete": "--require-review"},
+        {"require_review": "--require-review"},
         max_range_m=max_range_m,
         min_points_inside=min_points_inside,
-        require_review_complete=require_review,
+        require_review=require_review,
     )
     if sparsify:
         sparse_params = labeling_service.SparsifyParams()
@@ -257,6 +261,8 @@ def labels(
     )
     if sparsify:
         typer.echo(f"sparsified {name}: {total} points")
+    if label_set.params.get("review_warning"):
+        typer.echo(f"warning: {label_set.params['review_warning']}", err=True)
 
 
 def sparsify(
@@ -298,6 +304,13 @@ def export(
         list[str] | None, typer.Option("--val", help="Sequences for validation (repeatable).")
     ] = None,
     all_train: Annotated[bool, typer.Option("--all-train", help="No validation split.")] = False,
+    require_review: Annotated[
+        bool,
+        typer.Option(
+            "--require-review",
+            help="Refuse when a sequence's review is incomplete (else warn how much is left).",
+        ),
+    ] = False,
 ) -> None:
     """Export sequences as a KITTI-style training set (split by sequence)."""
     from app.services import exports as export_service
@@ -315,6 +328,7 @@ def export(
         split="all_train" if all_train else "by_sequence",
         val_sequences=val or [],
         out_dir=str(out),
+        require_review=require_review,
     )
     with _stage("export") as (runtime, session, executor, progress):
         dataset = export_service.export_dataset(
@@ -330,6 +344,8 @@ def export(
         f"exported {dataset.name}: {dataset.frame_count} frames, {dataset.label_count} labels "
         f"to {dataset.path}"
     )
+    for warning in dataset.params.get("review_warnings") or []:
+        typer.echo(f"warning: {warning}", err=True)
 
 
 def baseline(

@@ -192,6 +192,14 @@ class ReviewProgress(SQLModel):
     candidate: int = 0
     reviewed: int = Field(default=0, description="Accepted plus deleted.")
     remaining: int = Field(default=0, description="Proposed clusters still to review.")
+    total: int = Field(
+        default=0, description="Clusters to decide on: proposed plus accepted plus deleted."
+    )
+    summary: str = Field(
+        default="no clustering run yet",
+        description="The counts in one sentence (the review panel, the dashboard and the demo say "
+        "this): '6 of 14 clusters not reviewed (plus 6 candidates: ...)'.",
+    )
 
 
 class LabelSet(SQLModel, table=True):

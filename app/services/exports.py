@@ -15,6 +15,7 @@ from app.models import Cluster, Dataset, LabelSet, Sequence
 from app.services import audit
 from app.services.errors import Conflict, InvalidInput, NotFound
 from app.services.labeling import require_label_set
+from app.services.review_progress import check_review
 from app.services.sequences import get_sequence_by_name
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
@@ -41,6 +42,11 @@ class ExportParams(BaseModel):
     split: Literal["by_sequence", "all_train"] = "by_sequence"
     val_sequences: list[str] = Field(default_factory=list)
     val_fraction: float = Field(default=0.2, ge=0, lt=1)
+    require_review: bool = Field(
+        default=False,
+        description="Refuse when a sequence's review is incomplete (else export and warn how "
+        "much is left, e.g. '6 of 14 clusters not reviewed').",
+    )
     out_dir: str | None = Field(
         default=None,
         max_length=1024,
@@ -153,6 +159,10 @@ def export_dataset(
 ) -> Dataset:
     """Write the export and record it. Commits.
 
+    A sequence whose review is incomplete is exported with a warning in
+    ``dataset.params["review_warnings"]`` (one sentence each), or refused (InvalidInput, before
+    anything is written) with ``params.require_review``.
+
     ``export_roots`` (default ``[data_dir / "exports"]``) are the folders the export may be written
     into (see :func:`resolve_export_dir`); a destination outside them is refused before anything is
     read or created.
@@ -168,6 +178,11 @@ def export_dataset(
         raise InvalidInput("a sequence is listed twice")
     exports: list[ExportSequence] = []
     sequences = [get_sequence_by_name(session, name=name) for name in params.sequences]
+    warnings = [
+        w
+        for s in sequences
+        if (w := check_review(session, sequence=s, require=params.require_review)) is not None
+    ]
     for sequence in sequences:
         label_set = require_label_set(session, sequence=sequence)
         _check_fresh(session, sequence, label_set)
@@ -210,7 +225,7 @@ def export_dataset(
     dataset = Dataset(
         name=params.name,
         path=path,
-        params=params.model_dump(),
+        params={**params.model_dump(), "review_warnings": warnings},
         manifest=manifest.to_json(),
         sequence_ids=[s.id for s in sequences if s.id is not None],
         frame_count=totals["frames"],
@@ -226,7 +241,7 @@ def export_dataset(
         action="dataset.export",
         object_type="dataset",
         object_id=dataset.id,
-        after={"name": params.name, "path": path, **totals},
+        after={"name": params.name, "path": path, **totals, "review_warnings": warnings},
     )
     session.commit()
     session.refresh(dataset)

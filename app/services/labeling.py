@@ -15,6 +15,7 @@ from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import InvalidInput, NotFound
 from app.services.review_labels import load_run
+from app.services.review_progress import check_review
 from app.services.sequences import get_sequence
 from app.services.storage import (
     ProgressCallback,
@@ -45,7 +46,11 @@ class LabelParams(BaseModel):
 
     max_range_m: float = Field(default=15.0, gt=0, description="Horizontal range limit, metres.")
     min_points_inside: int = Field(default=1, ge=0, description="Visibility check (0: off).")
-    require_review_complete: bool = False
+    require_review: bool = Field(
+        default=False,
+        description="Refuse while the review is incomplete (else the labels are made and the job "
+        "warns how much is left, e.g. '6 of 14 clusters not reviewed').",
+    )
 
 
 class SparsifyParams(BaseModel):
@@ -80,14 +85,15 @@ class _LabelInputs:
     feet: dict[int, npt.NDArray[np.float64]]  # cluster label -> world foot (x, y, ground z)
     poses: npt.NDArray[np.float64]
     config: LabelConfig
+    review_warning: str | None
+    """Why the review is not finished (labels made anyway), or None."""
 
 
 def _label_inputs(
     session: Session, *, data_dir: Path, sequence_id: int, params: LabelParams
 ) -> _LabelInputs:
     sequence = get_sequence(session, sequence_id=sequence_id)
-    if params.require_review_complete and not sequence.review_complete:
-        raise InvalidInput(f"the review of {sequence.name!r} is not marked complete")
+    warning = check_review(session, sequence=sequence, require=params.require_review)
     run = latest_cluster_set(session, sequence_id=sequence_id)
     if run is None or run.id is None:
         raise InvalidInput(
@@ -110,7 +116,7 @@ def _label_inputs(
     hulls = prepare_clusters(points, labels, sorted(by_label))
     feet = _feet(session, data_dir=data_dir, run_id=run.id, clusters=accepted, labels=labels)
     config = LabelConfig(max_range_m=params.max_range_m, min_points_inside=params.min_points_inside)
-    return _LabelInputs(sequence, run.id, by_label, hulls, feet, poses, config)
+    return _LabelInputs(sequence, run.id, by_label, hulls, feet, poses, config, warning)
 
 
 def _feet(
@@ -163,7 +169,7 @@ def _record_label_set(
     label_set = LabelSet(
         sequence_id=inputs.sequence.id or 0,
         cluster_set_id=inputs.run_id,
-        params=params.model_dump(),
+        params={**params.model_dump(), "review_warning": inputs.review_warning},
         frame_count=len(per_frame),
         labeled_frame_count=sum(1 for f in per_frame if f),
         box_count=len(boxes),
@@ -184,7 +190,11 @@ def _record_label_set(
             action="labels.generate",
             object_type="label_set",
             object_id=label_set.id,
-            after={"boxes": len(boxes), "frames": label_set.labeled_frame_count},
+            after={
+                "boxes": len(boxes),
+                "frames": label_set.labeled_frame_count,
+                "review_warning": inputs.review_warning,
+            },
         )
     except BaseException:
         session.rollback()

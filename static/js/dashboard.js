@@ -191,7 +191,7 @@ function renderProgress(tr, progress) {
   if (!clustered) return;
   tr.dataset.reviewed = String(progress.reviewed);
   tr.dataset.remaining = String(progress.remaining);
-  setText(counts, `${progress.reviewed.toLocaleString()} reviewed · ${progress.remaining.toLocaleString()} remaining`);
+  setText(counts, progress.summary); // the one count: the review panel and the demo say the same
 }
 
 async function loadProgress(list) {

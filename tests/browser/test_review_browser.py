@@ -213,8 +213,9 @@ def test_review_in_the_browser(
     expect(row.locator("a[data-action=review]")).to_have_attribute(
         "href", f"/sequences/{sid}/review"
     )
+    n = len(proposed)  # the one count, as the review panel and the demo say it
     expect(row.locator(".review-counts")).to_have_text(
-        f"0 reviewed · {len(proposed)} remaining", timeout=10_000
+        re.compile(rf"^{n} of {n} clusters not reviewed"), timeout=10_000
     )
     served = page.request.get(f"/sequences/{sid}/review")
     assert served.ok, f"{served.status} {served.text()[:300]}\n{arborist_server.log_tail()}"

@@ -89,6 +89,7 @@ def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str
             "label_set_id": label_set.id,
             "boxes": label_set.box_count,
             "labeled_frames": label_set.labeled_frame_count,
+            "review_warning": label_set.params.get("review_warning"),
             **extra,
         }
 
@@ -119,7 +120,12 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
             job_id=ctx.job_id,
             export_roots=ctx.settings.allowed_export_roots,
         )
-        return {"dataset_id": dataset.id, "path": dataset.path, "frames": dataset.frame_count}
+        return {
+            "dataset_id": dataset.id,
+            "path": dataset.path,
+            "frames": dataset.frame_count,
+            "review_warnings": dataset.params.get("review_warnings") or [],
+        }
 
 
 def baseline(ctx: JobContext, params: detection_service.BaselineJobParams) -> dict[str, Any]:
