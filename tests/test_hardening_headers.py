@@ -84,7 +84,7 @@ def test_malformed_headers_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"z\.pcd: header POINTS is not an integer"):
         pcd_point_count(tmp_path / "z.pcd")
     (tmp_path / "w.las").write_bytes(b"LASF" + b"\0" * 10)
-    with pytest.raises(ValueError, match=r"w\.las: unreadable LAS header"):
+    with pytest.raises(ValueError, match=r"w\.las: not a readable LAS/LAZ file"):
         las_point_count(tmp_path / "w.las")
     (tmp_path / "i.png").write_bytes(b"\x89PNG broken")
     with pytest.raises(ValueError, match=r"i\.png: unreadable image header"):

@@ -33,6 +33,7 @@ TABLES = {
     "detection_run",
     "track_run",
     "evaluation",
+    "review_task",
 }
 
 

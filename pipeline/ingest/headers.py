@@ -100,7 +100,7 @@ def las_point_count(path: Path) -> int:
         with laspy.open(str(path)) as reader:
             return int(reader.header.point_count)
     except (OSError, ValueError, laspy.errors.LaspyException) as exc:
-        raise ValueError(f"{path}: unreadable LAS header ({type(exc).__name__})") from None
+        raise ValueError(f"{path}: not a readable LAS/LAZ file ({type(exc).__name__})") from None
 
 
 def image_pixel_count(path: Path) -> int:
