@@ -82,7 +82,8 @@ def test_encode_decode_round_trip_is_exact() -> None:
 def test_decode_threshold_and_order() -> None:
     heat = torch.zeros(1, 48, 48)
     heat[0, 10, 10], heat[0, 30, 20], heat[0, 5, 40] = 0.5, 0.9, 0.2
-    found = decode(heat, torch.zeros(2, 48, 48), torch.zeros(3, 48, 48), SMALL, STATS)
+    config = BevConfig(x_max_m=9.6, y_half_width_m=4.8, score_threshold=0.3)
+    found = decode(heat, torch.zeros(2, 48, 48), torch.zeros(3, 48, 48), config, STATS)
     assert [d.score for d in found] == pytest.approx([0.9, 0.5])
     assert found[0].x_m == pytest.approx(6.0) and found[0].y_m == pytest.approx(-0.8)
     assert found[0].diameter_m == pytest.approx(0.35) and found[0].z_bottom_m == pytest.approx(-1)
@@ -122,7 +123,8 @@ def test_shapes_and_losses_on_tiny_inputs() -> None:
 
 
 #: A narrower grid and network, so that the overfit takes seconds.
-TINY = BevConfig(x_max_m=9.6, y_half_width_m=3.2, channels=(8, 16, 32))
+# The decoding floor of the previous default (0.3): a raw family decodes without calibration here.
+TINY = BevConfig(x_max_m=9.6, y_half_width_m=3.2, channels=(8, 16, 32), score_threshold=0.3)
 
 
 def test_cpu_overfit_of_a_few_frames_finds_the_trees() -> None:

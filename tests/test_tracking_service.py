@@ -124,3 +124,34 @@ def test_map_track_job_through_the_worker(runtime: Runtime, session: Session) ->
     done = job_service.get_job(session, job_id=job.id or 0)
     assert done.status == JobStatus.succeeded, done.error
     assert done.result["trees"] == 2
+
+
+def test_measurement_noise_defaults_to_the_models_validation_errors(
+    runtime: Runtime, session: Session
+) -> None:
+    from app.models import ModelRun
+
+    data_dir = runtime.settings.data_dir
+    sequence = scripted(session, data_dir)
+    run = session.get(DetectionRun, 1)
+    assert run is not None
+    default = tracking_service.TrackerParams()
+    # The baseline has no recorded validation errors: the tracker's default.
+    assert tracking_service.resolve_params(session, run, default).measurement_sd_m == (
+        0.15, 0.10, 0.05,
+    )  # fmt: skip
+    model = ModelRun(name="bev-a", kind="bev", metrics={"measurement_sd_m": [0.2, 0.07, 0.03]})
+    session.add(model)
+    session.commit()
+    run.model_run_id = model.id
+    session.commit()
+    assert tracking_service.resolve_params(session, run, default).measurement_sd_m == (
+        0.2, 0.07, 0.03,
+    )  # fmt: skip
+    given = tracking_service.TrackerParams(measurement_sd_m=(0.3, 0.3, 0.1))
+    assert tracking_service.resolve_params(session, run, given) is given
+    tracked = tracking_service.track(
+        session, data_dir=data_dir, sequence_id=sequence.id or 0, model="baseline", actor_id=None
+    )
+    # The run records the noise it used.
+    assert tracked.params["measurement_sd_m"] == [0.2, 0.07, 0.03]

@@ -167,7 +167,9 @@ def evaluate(
         if track:
             tracking[f"tracker ({name})"] = tracking_service.tracking_result(
                 data_dir=data_dir, sequence=sequence, run=run,
-                params=tracking_service.TrackerParams(),
+                params=tracking_service.resolve_params(
+                    session, run, tracking_service.TrackerParams()
+                ),
             )  # fmt: skip
     shared = covered or set()
     detections = {name: {i: d[i] for i in sorted(shared)} for name, d in detections.items()}

@@ -308,6 +308,7 @@ def train_model(
         "best_epoch": result.best_epoch,
         "best_val_loss": result.best_val_loss if math.isfinite(result.best_val_loss) else None,
         "stop_reason": result.stop_reason,
+        "measurement_sd_m": _best_measurement_sd(result),
     }
     run.epochs_done = result.epochs
     run.train_seconds = result.elapsed_s
@@ -402,6 +403,15 @@ def _reconcile(session: Session, runs: list[ModelRun]) -> list[ModelRun]:
 
 def list_model_runs(session: Session) -> list[ModelRun]:
     return _reconcile(session, list(session.exec(select(ModelRun).order_by(col(ModelRun.id)))))
+
+
+def _best_measurement_sd(result: Any) -> list[float] | None:
+    """The best epoch's validation errors (sd of x, y, diameter, metres): the tracker's default
+    measurement noise for this model."""
+    for h in result.history:
+        if h.epoch == result.best_epoch and h.measurement_sd_m is not None:
+            return [float(v) for v in h.measurement_sd_m]
+    return None
 
 
 def get_model_run(session: Session, *, model_run_id: int) -> ModelRun:

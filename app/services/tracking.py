@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
-from app.models import DetectionRun, Sequence, TrackRun
+from app.models import DetectionRun, ModelRun, Sequence, TrackRun
 from app.services import audit
 from app.services import detection as detection_service
 from app.services.errors import InvalidInput, NotFound
@@ -40,7 +40,11 @@ class TrackerParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    measurement_sd_m: tuple[float, float, float] = (0.15, 0.10, 0.05)
+    measurement_sd_m: tuple[float, float, float] | None = Field(
+        default=None,
+        description="Measurement noise R (sd of x, y, diameter, metres); None: the model's "
+        "validation errors recorded with it, else the tracker's default (0.15, 0.10, 0.05).",
+    )
     process_sd_m: tuple[float, float, float] = (0.01, 0.01, 0.005)
     gate_probability: float = Field(default=0.95, gt=0, lt=1)
     gate_dof: int = Field(default=3, ge=1)
@@ -61,10 +65,35 @@ class TrackJobParams(BaseModel):
     tracker: TrackerParams = Field(default_factory=TrackerParams)
 
 
+def model_measurement_sd(session: Session, run: DetectionRun) -> tuple[float, float, float] | None:
+    """The validation errors recorded with the model of a detection run (the sd of x, y and
+    diameter of its best epoch, metres), or None (the baseline, or a model without them)."""
+    if run.model_run_id is None:
+        return None
+    model = session.get(ModelRun, run.model_run_id)
+    sd = None if model is None else model.metrics.get("measurement_sd_m")
+    if not sd:
+        return None
+    return (float(sd[0]), float(sd[1]), float(sd[2]))
+
+
+def resolve_params(session: Session, run: DetectionRun, params: TrackerParams) -> TrackerParams:
+    """``params`` with ``measurement_sd_m`` filled in: as given, else the model's validation
+    errors (:func:`model_measurement_sd`), else the tracker's default."""
+    if params.measurement_sd_m is not None:
+        return params
+    from pipeline.tracking import TrackerConfig
+
+    sd = model_measurement_sd(session, run) or TrackerConfig().measurement_sd_m
+    return params.model_copy(update={"measurement_sd_m": sd})
+
+
 def _config(params: TrackerParams) -> TrackerConfig:
     from pipeline.tracking import TrackerConfig
 
     values = params.model_dump(exclude={"max_range_m"})
+    if values["measurement_sd_m"] is None:
+        values.pop("measurement_sd_m")
     try:
         return TrackerConfig(**values)
     except ValueError as exc:
@@ -169,6 +198,7 @@ def track(
         session, data_dir=data_dir, sequence=sequence, model=model, actor_id=actor_id,
         executor=executor, on_progress=on_progress, job_id=job_id,
     )  # fmt: skip
+    params = resolve_params(session, detections, params)
     result = tracking_result(data_dir=data_dir, sequence=sequence, run=detections, params=params)
     tree_map = result.tree_map.as_array()
     run = TrackRun(

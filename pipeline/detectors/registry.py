@@ -82,6 +82,10 @@ class TrainedDetector:
     it, or a dense organized (H, W, 3) frame, which it first sparsifies as the export was
     (:class:`~pipeline.detectors.training.dataset.InputPreparation`, recorded in the checkpoint;
     the camera's intrinsics are the training export's unless ``intrinsics`` replaces them).
+    ``measurement_sd_m`` is the checkpoint's validation error (sd of x, y, diameter, metres), the
+    tracker's default measurement noise for this model, or None when it was not recorded.
+    ``score_threshold``: detections scoring below it are dropped (the threshold calibrated on the
+    validation frames in training; None keeps every decoded detection).
     """
 
     name: str
@@ -91,6 +95,8 @@ class TrainedDetector:
     stats: DatasetStats
     preparation: Any
     intrinsics: tuple[float, float, float, float]
+    measurement_sd_m: tuple[float, float, float] | None = None
+    score_threshold: float | None = None
 
     def sparse_input(
         self, points: npt.ArrayLike, colors: npt.ArrayLike | None = None
@@ -116,7 +122,10 @@ class TrainedDetector:
     ) -> tuple[TreeDetection, ...]:
         """Trees in one frame, by decreasing score (``colors`` only for a dense frame)."""
         sparse = self.sparse_input(points, colors)
-        return self.family.detect(self.model, sparse, self.config, self.stats)
+        found = self.family.detect(self.model, sparse, self.config, self.stats)
+        if self.score_threshold is None:
+            return found
+        return tuple(d for d in found if d.score >= self.score_threshold)
 
 
 def load_detector(
@@ -160,7 +169,13 @@ def load_detector(
     model.to(torch_device).eval()
     camera = intrinsics or (preparation.fx_px, preparation.fy_px, preparation.cx_px,
                             preparation.cy_px)  # fmt: skip
-    return TrainedDetector(family.kind, family, model, config, stats, preparation, camera)
+    sd = data.get("measurement_sd_m")
+    measured = None if sd is None else (float(sd[0]), float(sd[1]), float(sd[2]))
+    threshold = data.get("score_threshold")
+    return TrainedDetector(
+        family.kind, family, model, config, stats, preparation, camera, measured,
+        None if threshold is None else float(threshold),
+    )  # fmt: skip
 
 
 def baseline_detector(config: BaselineConfig | None = None) -> BaselineDetector:

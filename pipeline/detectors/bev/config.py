@@ -42,8 +42,10 @@ class BevConfig:
         Exponents of the CenterNet focal loss (hard examples, down-weighting near centres).
     offset_weight, size_weight : float, default=1.0, 1.0
         Weights of the sub-cell offset and of the size (diameter, height, z bottom) L1 losses.
-    score_threshold : float, default=0.3
-        Smallest heatmap peak reported as a tree, in (0, 1).
+    score_threshold : float, default=0.1
+        Smallest heatmap peak decoded as a tree, in (0, 1). Training calibrates a higher
+        threshold on the validation frames, which a loaded model applies on top
+        (:func:`pipeline.detectors.training.metrics.calibrate_score_threshold`).
     max_detections : int, default=100
         Most trees reported per frame.
     use_intensity : bool, default=False
@@ -64,7 +66,7 @@ class BevConfig:
     focal_beta: float = 4.0
     offset_weight: float = 1.0
     size_weight: float = 1.0
-    score_threshold: float = 0.3
+    score_threshold: float = 0.1
     max_detections: int = 100
     use_intensity: bool = False
 

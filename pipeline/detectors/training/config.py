@@ -14,7 +14,7 @@ __all__ = ["FAMILY_KINDS", "TrainConfig"]
 
 FAMILY_KINDS: tuple[str, ...] = ("bev", "pointrcnn")
 #: Fields that may change between a run and its resumption (they bound it, not what it learns).
-RESUMABLE_CHANGES: frozenset[str] = frozenset({"epochs", "max_minutes", "device"})
+RESUMABLE_CHANGES: frozenset[str] = frozenset({"epochs", "max_minutes", "device", "num_threads"})
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,10 @@ class TrainConfig:
         Smallest decrease of the validation loss that counts as an improvement, >= 0.
     family_config : mapping, default={}
         Overrides of the family's default hyperparameters (keys of its config dataclass).
+    num_threads : int or None, default=None
+        CPU threads torch uses while training (>= 1); None: ``$ARBORIST_TORCH_THREADS``, else
+        torch's default (one per core). On a shared CPU 1 is often fastest
+        (:func:`pipeline.detectors.device.resolve_threads`).
     """
 
     family: Literal["bev", "pointrcnn"] = "bev"
@@ -63,6 +67,7 @@ class TrainConfig:
     patience_epochs: int | None = 15
     min_improvement: float = 0.0
     family_config: Mapping[str, Any] = field(default_factory=dict)
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.family not in FAMILY_KINDS:
@@ -96,6 +101,9 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig: patience_epochs must be an integer >= 1 or None, got {p!r}"
             )
+        n = self.num_threads
+        if n is not None and (not _is_int(n) or n < 1):
+            raise ValueError(f"TrainConfig: num_threads must be an integer >= 1 or None, got {n!r}")
         if not isinstance(self.family_config, Mapping):
             raise ValueError("TrainConfig: family_config must be a mapping")
         object.__setattr__(self, "family_config", dict(self.family_config))

@@ -7,9 +7,12 @@ network with seeded weights and trains it with AdamW. Every epoch it
 1. shuffles the training frames and augments them, both with generators seeded by
    ``(seed, epoch)`` (so a resumed run draws exactly what an uninterrupted one would);
 2. steps over batches of ``batch_size`` frames, polling ``should_stop()`` before each;
-3. computes the validation loss (eval mode, no augmentation) and the paper's per-range-bin scores of
-   the validation detections against the validation labels (:mod:`.metrics`);
-4. writes ``checkpoint_last.pt`` (weights, optimiser and RNG state, history), and
+3. computes the validation loss (eval mode, no augmentation), calibrates the score threshold that
+   maximises the validation F1 within 10 m (:func:`~.metrics.calibrate_score_threshold`: a
+   loaded model keeps only detections above it) and the paper's per-range-bin scores of the kept
+   validation detections against the validation labels (:mod:`.metrics`);
+4. writes ``checkpoint_last.pt`` (weights, optimiser and RNG state, history, the validation
+   errors as the tracker's measurement noise ``measurement_sd_m``), and
    ``checkpoint_best.pt`` when the validation loss improved by more than ``min_improvement``;
    rewrites ``metrics.json``; calls ``on_epoch(EpochMetrics)``.
 
@@ -38,14 +41,19 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.detectors.device import resolve_device
+from pipeline.detectors.device import resolve_device, torch_threads
 from pipeline.detectors.family import DatasetStats, DetectorFamily, TrainingFrame
 from pipeline.detectors.registry import get_family
 from pipeline.detectors.training.augment import augment_frame
 from pipeline.detectors.training.checkpoint import read_checkpoint, write_checkpoint
 from pipeline.detectors.training.config import RESUMABLE_CHANGES, TrainConfig
 from pipeline.detectors.training.dataset import dataset_stats, load_split, read_input_preparation
-from pipeline.detectors.training.metrics import EpochMetrics, range_bin_metrics
+from pipeline.detectors.training.metrics import (
+    EpochMetrics,
+    calibrate_score_threshold,
+    measurement_sd,
+    range_bin_metrics,
+)
 from pipeline.io.atomic import write_atomic
 
 __all__ = ["TrainResult", "train"]
@@ -209,8 +217,23 @@ def train(
         unavailable family, a corrupt checkpoint or one of another kind or config.
     DeviceUnavailable
         ``device="cuda"`` without CUDA.
+
+    Torch runs on ``config.num_threads`` CPU threads meanwhile
+    (:func:`~pipeline.detectors.device.torch_threads`), restored afterwards.
     """
     config = TrainConfig() if config is None else config
+    with torch_threads(config.num_threads):
+        return _train(export_dirs, out_dir, config, on_epoch, should_stop, resume)
+
+
+def _train(
+    export_dirs: Sequence[Path | str],
+    out_dir: Path | str,
+    config: TrainConfig,
+    on_epoch: Callable[[EpochMetrics], None] | None,
+    should_stop: Callable[[], bool] | None,
+    resume: bool,
+) -> TrainResult:
     out = Path(out_dir)
     dirs = [Path(d) for d in export_dirs]
     family = get_family(config.family)
@@ -279,6 +302,8 @@ def train(
         val_losses, found = _validate(
             family, model, val_frames, config, family_config, stats, device
         )
+        threshold, _ = calibrate_score_threshold(val_frames, found)
+        found = [tuple(d for d in f if d.score >= threshold) for f in found]
         epoch += 1
         improved = val_losses["total"] < best_loss - config.min_improvement
         if improved:
@@ -292,6 +317,7 @@ def train(
             learning_rate=float(optimizer.param_groups[0]["lr"]),
             train_losses={k: v / len(batches) for k, v in sums.items()},
             val_losses=val_losses, bins=range_bin_metrics(val_frames, found), best=improved,
+            measurement_sd_m=measurement_sd(val_frames, found), score_threshold=threshold,
         )  # fmt: skip
         history.append(metrics)
         payload = {
@@ -300,6 +326,8 @@ def train(
             "best_val_loss": best_loss, "best_epoch": best_epoch,
             "epochs_since_best": since_best, "elapsed_s": elapsed,
             "history": [h.as_dict() for h in history],
+            "measurement_sd_m": metrics.as_dict()["measurement_sd_m"],
+            "score_threshold": threshold,
         }  # fmt: skip
         if improved:
             write_checkpoint(out / BEST, payload)
