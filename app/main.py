@@ -19,6 +19,7 @@ from app.api.routes import (
     datasets,
     evaluations,
     health,
+    inventory,
     jobs,
     models,
     review,
@@ -94,7 +95,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
     )
     for module in (
         health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit,
-        models, evaluations, tasks,
+        models, evaluations, tasks, inventory,
     ):  # fmt: skip
         app.include_router(module.router)
     _mount_dashboard(app)

@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from app.cli.common import fail, open_runtime
+from app.cli.inventory_cmd import COLUMNS_HELP, UNITS_HELP, mapping_from_options
 from app.cli.options import IngestFormat
 
 
@@ -41,6 +42,18 @@ def ingest(
         ),
     ] = None,
     description: Annotated[str, typer.Option(help="Free text shown in the dashboard.")] = "",
+    inventory: Annotated[
+        Path | None,
+        typer.Option(
+            "--inventory",
+            help="A field inventory CSV stored as ground truth (optional: one that cannot be "
+            "used is a warning, the recording is kept).",
+        ),
+    ] = None,
+    inventory_columns: Annotated[
+        str | None, typer.Option("--inventory-columns", help=COLUMNS_HELP)
+    ] = None,
+    inventory_units: Annotated[str, typer.Option("--inventory-units", help=UNITS_HELP)] = "m",
 ) -> None:
     """Ingest a recording as a new sequence (all or nothing).
 
@@ -57,6 +70,18 @@ def ingest(
     from app.services.errors import DomainError
 
     options = _parse_options(option or [])
+    spec = None
+    if inventory is not None:
+        from app.services.inventory import InventorySpec
+
+        mapping = mapping_from_options(inventory_columns, inventory_units)
+        spec = InventorySpec(
+            path=str(inventory.expanduser().resolve()),
+            columns=dict(mapping.columns),
+            dbh_unit=mapping.dbh_unit,
+        )
+    elif inventory_columns is not None:
+        fail("--inventory-columns needs --inventory F.csv", code=2)
     runtime = open_runtime()
     executor = make_executor(runtime.settings)
     bar = tqdm(total=0, unit="frame", desc=name, disable=None)
@@ -83,6 +108,7 @@ def ingest(
                 on_progress=progress,
                 limits=runtime.settings.ingest_limits,
                 warnings=warnings,
+                inventory=spec,
             )
     except DomainError as exc:
         bar.close()

@@ -19,6 +19,7 @@ from app import __version__
 from app.cli import (
     db_cmd,
     ingest_cmd,
+    inventory_cmd,
     jobs_cmd,
     model_cmd,
     pipeline_cmd,
@@ -49,6 +50,7 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.add_typer(storage_cmd.app, name="storage")
+app.add_typer(inventory_cmd.app, name="inventory")
 app.add_typer(task_cmd.app, name="task")
 app.command("ingest")(ingest_cmd.ingest)
 app.command("simulate")(simulate_cmd.simulate)

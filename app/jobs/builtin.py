@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.jobs.registry import JobKind, register
 from app.models import Role
+from app.services.inventory import InventorySpec
 
 
 class VerifyStorageParams(BaseModel):
@@ -24,6 +25,9 @@ class IngestParams(BaseModel):
     format: str = Field(default="auto", max_length=32, description="Recording format or auto.")
     options: dict[str, Any] = Field(default_factory=dict, description="Format options.")
     description: str = Field(default="", max_length=4000)
+    inventory: InventorySpec | None = Field(
+        default=None, description="An optional field inventory (ground truth) to store with it."
+    )
 
 
 def register_builtin() -> None:

@@ -2,7 +2,9 @@
 
 Ground truth is the simulator's when the sequence carries it (``ground_truth/trees.csv`` and
 ``poses_true.txt`` copied by ingest; :func:`pipeline.evaluation.truth.frame_truth`, ``"points"``
-method), else the sequence's reviewed labels (the per-frame boxes of its latest label set, the
+method), else a field inventory stored with the sequence (:mod:`app.services.inventory`; the trees
+each frame shows by the ``"points"`` method with the recording's own poses,
+:func:`pipeline.evaluation.truth.frame_truth_of_trees`), else the sequence's reviewed labels (the per-frame boxes of its latest label set, the
 paper's own ground truth). Each detector's latest detection run is used (detecting first when
 there is none), on the frames it shares with the truth. The report
 (:mod:`pipeline.evaluation.report`) is written to ``<data_dir>/evaluations/<id>/`` and recorded
@@ -31,6 +33,7 @@ from app.services.storage import ProgressCallback, sequence_store, storage_error
 from pipeline.detectors.base import TreeDetection
 from pipeline.evaluation.truth import FrameTruth, TruthTrees
 from pipeline.executor import Executor
+from pipeline.io.formats.inventory import Inventory, read_stored_inventory
 from pipeline.io.layout import label_set_key
 from pipeline.labels import labels_from_array
 
@@ -39,6 +42,7 @@ if TYPE_CHECKING:
 
 SIMULATOR = "simulator"
 REVIEWED_LABELS = "reviewed_labels"
+FIELD_INVENTORY = "field_inventory"
 _TRUTH_FILE = "ground_truth/trees.csv"
 
 
@@ -77,11 +81,22 @@ def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> T
         except ValueError as exc:
             raise InvalidInput(f"ground truth of {sequence.name!r}: {exc}") from exc
         return Truth(SIMULATOR, dict(per_frame), world)
+    found = _inventory(store.root, sequence)
+    if found is not None:
+        from pipeline.evaluation.truth import frame_truth_of_trees, inventory_trees
+
+        trees = inventory_trees(found)
+        try:
+            per_frame = frame_truth_of_trees(store.root, trees)
+        except ValueError as exc:
+            raise InvalidInput(f"field inventory of {sequence.name!r}: {exc}") from exc
+        return Truth(FIELD_INVENTORY, dict(per_frame), trees)
     label_set = latest_label_set(session, sequence_id=sequence.id or 0)
     if label_set is None:
         raise InvalidInput(
             f"sequence {sequence.name!r} has no ground truth: neither the simulator's "
-            "(ground_truth/trees.csv) nor reviewed labels (generate them: the labels.generate job, or arborist labels)"
+            "(ground_truth/trees.csv), nor a field inventory (arborist inventory attach), nor "
+            "reviewed labels (generate them: the labels.generate job, or arborist labels)"
         )
     if not sequence.review_complete:
         raise InvalidInput(
@@ -120,6 +135,14 @@ def sequence_truth(session: Session, *, data_dir: Path, sequence: Sequence) -> T
         dtype=np.float64,
     ).reshape(-1, 3)
     return Truth(REVIEWED_LABELS, frames, rows)
+
+
+def _inventory(root: Path, sequence: Sequence) -> Inventory | None:
+    try:
+        found = read_stored_inventory(root)
+    except ValueError as exc:
+        raise InvalidInput(f"field inventory of {sequence.name!r}: {exc}") from exc
+    return None if found is None else found[0]
 
 
 def evaluations_dir(data_dir: Path, evaluation_id: int) -> Path:

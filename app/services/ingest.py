@@ -23,6 +23,7 @@ from app.models import Frame, Job, Role, Sequence, SequenceCreate, SequenceStatu
 from app.services import audit
 from app.services import jobs as job_service
 from app.services.errors import Conflict, InvalidInput, PermissionDenied
+from app.services.inventory import InventorySpec, store_at_ingest
 from pipeline.executor import Executor
 from pipeline.ingest.confine import check_confined
 from pipeline.ingest.limits import IngestLimits
@@ -139,6 +140,7 @@ def ingest_sequence(
     allowed_roots: list[Path] | None = None,
     limits: IngestLimits | None = None,
     warnings: list[str] | None = None,
+    inventory: InventorySpec | None = None,
 ) -> Sequence:
     """Ingest the recording at ``path`` as sequence ``name``. Commits once, at the end.
 
@@ -147,6 +149,8 @@ def ingest_sequence(
     store). A recording with frames and a ``map.ply`` gets the map copied too, for
     ``fuse --provided``. Optional files that cannot be used (a broken ``map.ply``) are left out
     with a warning, appended to ``warnings`` (and recorded in the audit event), never a refusal.
+    ``inventory`` (optional) is a field inventory stored as the sequence's ground truth
+    (:mod:`app.services.inventory`); a file that cannot be used is such a warning too.
 
     With ``allowed_roots`` (API-launched ingests) ``path`` must lie inside one of them and every
     file of the recording must resolve inside that folder; without (the CLI) every file must
@@ -180,7 +184,16 @@ def ingest_sequence(
                 )
         except ValueError as exc:
             raise InvalidInput(safe_message(exc)) from exc
-        notes = [safe_message(ValueError(w)) for w in summary.warnings]
+        found = list(summary.warnings)
+        if inventory is not None and allowed_roots is not None:
+            try:
+                check_import_path(Path(inventory.path), allowed_roots)
+            except (InvalidInput, PermissionDenied) as exc:
+                found.append(f"inventory left out: {exc.detail}")
+                inventory = None
+        if inventory is not None:
+            store_at_ingest(staging, inventory, found)
+        notes = [safe_message(ValueError(w)) for w in found]
         sequence = _add_rows(session, data, source, summary, actor_id, staging, notes)
         final = sequences_dir / str(sequence.id)
         if final.exists():  # left behind by a deleted sequence whose id SQLite reused
@@ -303,9 +316,10 @@ def enqueue_ingest(
     actor_id: int | None,
     actor_role: Role | None,
     limits: IngestLimits | None = None,
+    inventory: InventorySpec | None = None,
 ) -> Job:
-    """Validate what can be checked cheaply (folder, name, structure, links, sizes from headers),
-    then queue the ingest job."""
+    """Validate what can be checked cheaply (folder, name, structure, links, sizes from headers,
+    an inventory's place inside the import folders), then queue the ingest job."""
     resolved = check_import_path(Path(path), allowed_roots)
     root = import_root_of(resolved, allowed_roots)
     data = _validated_name(name, str(resolved), description)
@@ -318,16 +332,20 @@ def enqueue_ingest(
             preflight()
         except ValueError as exc:
             raise InvalidInput(safe_message(exc)) from exc
+    params: dict[str, Any] = {
+        "path": str(resolved),
+        "name": name,
+        "format": fmt,
+        "options": dict(options or {}),
+        "description": description,
+    }
+    if inventory is not None:
+        inventory_path = check_import_path(Path(inventory.path), allowed_roots)
+        params["inventory"] = {**inventory.model_dump(), "path": str(inventory_path)}
     return job_service.enqueue(
         session,
         kind="sequence.ingest",
-        params={
-            "path": str(resolved),
-            "name": name,
-            "format": fmt,
-            "options": dict(options or {}),
-            "description": description,
-        },
+        params=params,
         actor_id=actor_id,
         actor_role=actor_role,
     )

@@ -1,4 +1,8 @@
-"""Ground truth of a simulated sequence: the world's trees and the trees each frame really shows.
+"""Ground truth of a sequence: the world's trees and the trees each frame really shows.
+
+The trees come from the simulator (``ground_truth/trees.csv``, below) or from a field inventory
+(:mod:`pipeline.io.formats.inventory`; :func:`inventory_trees`, then
+:func:`frame_truth_of_trees` with the recording's own poses and the ``"points"`` method).
 
 Two sources hold the same ground truth:
 
@@ -50,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.io.arraystore import ArrayStore
+from pipeline.io.formats.inventory import Inventory
 from pipeline.io.frames import StoredFrames
 from pipeline.io.layout import POSES_KEY
 from pipeline.io.sequence_files import (
@@ -63,7 +68,15 @@ from pipeline.io.sequence_folder import read_sequence_folder
 from pipeline.sim.primitives import SurfaceClass
 from pipeline.sim.scene import BREAST_HEIGHT_M
 
-__all__ = ["FrameTruth", "TruthMethod", "TruthTrees", "frame_truth", "world_trees"]
+__all__ = [
+    "FrameTruth",
+    "TruthMethod",
+    "TruthTrees",
+    "frame_truth",
+    "frame_truth_of_trees",
+    "inventory_trees",
+    "world_trees",
+]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -333,6 +346,63 @@ def frame_truth(
     indices = _select(_store_frame_indices(root), frames, root)
     n_frames = len(_store_frame_indices(root))
     poses = _true_poses(root, n_frames)
+    load = StoredFrames(str(root))
+    return {
+        i: _frame_truth(
+            trees,
+            _point_counts(
+                trees,
+                load.points(i),
+                poses[i],
+                surface_tolerance_m,
+                height_band_m,
+                depth_tolerance_per_m,
+            ),
+            poses[i],
+            min_trunk_points,
+            "points",
+        )
+        for i in indices
+    }
+
+
+def inventory_trees(inventory: Inventory) -> TruthTrees:
+    """A field inventory's trees as :class:`TruthTrees`: ids 1..T in the file's order (the
+    inventory's own ids are text), positions as measured (the stem at breast height), heights
+    NaN where not measured."""
+    trees = inventory.trees
+    return TruthTrees(
+        ids=np.arange(1, len(trees) + 1, dtype=np.int64),
+        x_m=np.array([t.x_m for t in trees], dtype=np.float64),
+        y_m=np.array([t.y_m for t in trees], dtype=np.float64),
+        diameter_m=np.array([t.dbh_m for t in trees], dtype=np.float64),
+        height_m=np.array([t.height_m for t in trees], dtype=np.float64),
+    )
+
+
+def frame_truth_of_trees(
+    path: Path | str,
+    trees: TruthTrees,
+    *,
+    frames: npt.ArrayLike | None = None,
+    min_trunk_points: int = 30,
+    surface_tolerance_m: float = 0.15,
+    height_band_m: float = 1.0,
+    depth_tolerance_per_m: float = 0.005,
+) -> dict[int, FrameTruth]:
+    """The trees of ``trees`` (a field inventory) each stored frame shows, ``"points"`` method.
+
+    As :func:`frame_truth` on a store, except that the trees are given and the frames' camera
+    frames are the recording's STORED poses (``trajectory/poses``): a real recording has no true
+    poses, and the inventory is taken to be in the world frame of those poses. Parameters as in
+    :func:`frame_truth`.
+    """
+    _check_params(min_trunk_points, surface_tolerance_m, height_band_m)
+    root = Path(path)
+    if not _is_store(root):
+        raise ValueError(f"{root}: not an ingested store ({POSES_KEY}.npy)")
+    poses = np.asarray(ArrayStore(root).read(POSES_KEY), dtype=np.float64)
+    indices = _select(_store_frame_indices(root), frames, root)
     load = StoredFrames(str(root))
     return {
         i: _frame_truth(

@@ -13,6 +13,7 @@ from app.api.params import IdPath, OffsetQuery
 from app.models import FramePublic, JobPublic, Role, SequenceCreate, SequencePublic, SequenceUpdate
 from app.services import ingest as ingest_service
 from app.services import sequences as sequence_service
+from app.services.inventory import InventorySpec
 
 router = APIRouter(prefix="/api/sequences", tags=["sequences"])
 
@@ -45,6 +46,11 @@ class IngestRequest(BaseModel):
     format: str = Field(default="auto", max_length=32)
     options: dict[str, Any] = Field(default_factory=dict, description="Format options.")
     description: str = Field(default="", max_length=4000)
+    inventory: InventorySpec | None = Field(
+        default=None,
+        description="An optional field inventory (inside an import folder) stored as ground "
+        "truth; one that cannot be used is a warning of the job, not a refusal.",
+    )
 
 
 @router.post("/ingest", status_code=status.HTTP_202_ACCEPTED)
@@ -59,6 +65,7 @@ def ingest_sequence(
         fmt=body.format,
         options=body.options,
         description=body.description,
+        inventory=body.inventory,
         allowed_roots=runtime.settings.allowed_import_roots,
         limits=runtime.settings.ingest_limits,
         actor_id=lead.id,

@@ -33,6 +33,7 @@ def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
             allowed_roots=settings.allowed_import_roots,
             limits=settings.ingest_limits,
             warnings=warnings,
+            inventory=params.inventory,
         )
     return {
         "sequence_id": sequence.id,
