@@ -38,7 +38,7 @@ machine) is the median over rounds of new / old frames per second measured in th
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.sparsify [--frames 40] [--peer-frames 2] [--rounds 10]
-        [--distinct 4] [--trees 30] [--seed 0] [--old-rev 5e61a2c] [--skip-cold]
+        [--distinct 4] [--trees 30] [--seed 0] [--old-rev bb6dfbe] [--skip-cold]
 
 The last line of stdout is one JSON object with the figures.
 """
@@ -107,8 +107,8 @@ MAX_DEPTH_M = 20.0
 DISPARITY_NOISE_PX = 0.05
 TARGET_FPS = 200.0
 TARGET_SPEEDUP = 5.0
-#: The last commit of the previous fast path (padded pair tables, numpy only).
-OLD_REV = "5e61a2c"
+#: The last commit of the previous fast path (session 4: per-pixel branchy range compare in numba).
+OLD_REV = "bb6dfbe"
 OLD_PACKAGE = "sparsify_old"
 
 

@@ -17,9 +17,9 @@ so every point lies on its pixel's ray ``(1, (cx - u) / fx, (cy - v) / fy)``: it
 azimuth depend on the pixel, not on the depth. Given the full intrinsics (``fx_px``, ``fy_px``,
 ``cx_px``, ``cy_px``) and a float32 organized cloud, the cell of every pixel is worked out once per
 (image size, intrinsics, config) and cached as a per-pixel table (int32, 3.7 MB at 720p); a frame
-then costs one compiled pass over its pixels (:mod:`pipeline.sparsify.kernels`): each pixel's
-squared range, its validity and the running nearest pixel of its cell (ties to the lower index,
-the pixels being visited in order).
+then costs two compiled passes over its pixels (:mod:`pipeline.sparsify.kernels`): every
+pixel's squared range, then its validity and the least ``(range bits, pixel)`` integer key of its
+cell (the nearest pixel, ties to the lower index, with a branch-free minimum).
 Pixels whose ray lies within ``2 * RAY_TOLERANCE_RAD`` of a cell edge (0.4 % of a ZED 2 720p
 frame) are binned from their point every frame, like the general path does; every other point
 within :data:`RAY_TOLERANCE_RAD` of its ray lands in its ray's cell either way. So the output is

@@ -21,7 +21,15 @@ from pipeline.sparsify.cells import (
     _squared_range,
     _squared_range_limit,
 )
-from pipeline.sparsify.kernels import BAND, OUT, merge_band, nearest_per_cell
+from pipeline.sparsify.kernels import (
+    BAND,
+    NO_KEY,
+    OUT,
+    kept_pixels,
+    merge_band,
+    nearest_keys,
+    range_bits_limit,
+)
 
 #: How far (rad, in elevation and in azimuth) a point may be off its pixel's ray for the fast path.
 #: A float32 back-projection is ~5e-8 rad off (measured on a 720p frame); intrinsics that differ
@@ -140,21 +148,18 @@ def _select_on_rays(
 ) -> npt.NDArray[np.int64]:
     """The fast path: the nearest pixel of every cell, from the cached cells (float32 cloud)."""
     limit = _squared_range_limit(config, np.dtype(np.float32))
-    limit32 = np.float32(np.finfo(np.float32).max if limit is None else limit)
-    best_range = np.full(grid.n_cells, np.inf, dtype=np.float32)
-    best_pixel = np.full(grid.n_cells, -1, dtype=np.int64)
+    limit_bits = range_bits_limit(np.float32(np.finfo(np.float32).max if limit is None else limit))
+    best_key = np.full(grid.n_cells, NO_KEY, dtype=np.uint64)
     band_pixel = np.empty(len(grid.band), dtype=np.int64)
-    band_range = np.empty(len(grid.band), dtype=np.float32)
-    n_band = nearest_per_cell(
-        flat, grid.cell, limit32, best_range, best_pixel, band_pixel, band_range
-    )
+    band_key = np.empty(len(grid.band), dtype=np.uint64)
+    n_band = nearest_keys(flat.reshape(-1), grid.cell, limit_bits, best_key, band_pixel, band_key)
     if n_band:
-        band, band_s = band_pixel[:n_band], band_range[:n_band]
+        band = band_pixel[:n_band]
         elevation, azimuth = _angles(np.take(flat, band, axis=0).astype(np.float64))
         in_el, line = _bin(elevation, *grid.elevation_bins)
         in_az, column = _bin(azimuth, *grid.azimuth_bins)
         line *= grid.azimuth_bins[2]
         line += column
         keep = in_el & in_az
-        merge_band(band[keep], band_s[keep], line[keep], best_range, best_pixel)
-    return best_pixel[best_pixel >= 0]
+        merge_band(band_key[:n_band][keep], line[keep], best_key)
+    return kept_pixels(best_key, limit_bits)
