@@ -13,9 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from sqlmodel import Session
 
-from app.models import ClusterStatus
+from app.jobs.worker import Worker
+from app.models import ClusterStatus, Role, User
 from app.runtime import Runtime
 from app.services import (
     clustering,
@@ -34,6 +36,7 @@ from pipeline.ingest.open import detect_format
 from pipeline.io.formats.map_cloud import PROVIDED_POINTS_KEY, read_map_cloud
 from pipeline.io.layout import MAP_POINTS_KEY
 from pipeline.io.sequence_folder import Frame, frame_path, write_frame
+from tests.conftest import bearer
 from tests.support.clouds import ORIGIN, TREES, plot_cloud, write_laz
 from tests.support.folders import H, W, make_folder
 from tests.test_cli import run_cli
@@ -287,3 +290,39 @@ def test_real_tls_plot_as_is_and_cleaned_of_its_ground(
         if c.status == ClusterStatus.proposed
     ]  # fmt: skip
     assert len(proposed) >= 4
+
+
+def test_api_ingest_of_a_laz_file_with_an_inventory(
+    client: TestClient, users: dict[Role, User], tmp_path: Path
+) -> None:
+    """The API (and the dashboard's job) ingest a map-only recording from an import folder, with
+    a field inventory beside it; an inventory outside the import folders is refused up front."""
+    runtime: Runtime = client.app.state.runtime  # type: ignore[attr-defined]
+    lead = bearer(client, "lead")
+    incoming = runtime.settings.data_dir / "incoming"
+    incoming.mkdir(parents=True)
+    laz = write_laz(incoming / "plot.laz", plot_cloud())
+    (incoming / "trees.csv").write_text("tree,X,Y,DBH_cm\n1,500002,5000003,30\n")
+    (tmp_path / "outside.csv").write_text("id,x,y,dbh\n1,1,1,0.3\n")
+    body = {
+        "path": str(laz),
+        "name": "plot",
+        "inventory": {
+            "path": str(incoming / "trees.csv"),
+            "columns": {"id": "tree", "x": "X", "y": "Y", "dbh": "DBH_cm"},
+            "dbh_unit": "cm",
+        },
+    }
+    outside = {**body, "inventory": {"path": str(tmp_path / "outside.csv")}}
+    denied = client.post("/api/sequences/ingest", json=outside, headers=lead)
+    assert denied.status_code == 403 and "outside the import folders" in denied.json()["detail"]
+    job = client.post("/api/sequences/ingest", json=body, headers=lead)
+    assert job.status_code == 202, job.text
+    Worker(engine=runtime.engine, settings=runtime.settings).run_once()
+    done = client.get(f"/api/jobs/{job.json()['id']}", headers=lead).json()
+    assert done["status"] == "succeeded", done
+    assert (done["result"]["frames"], done["result"]["warnings"]) == (0, [])
+    sequence = client.get("/api/sequences", headers=lead).json()["data"][0]
+    assert (sequence["source_format"], sequence["map_point_count"]) == ("map", 50_000)
+    trees = client.get(f"/api/sequences/{sequence['id']}/inventory", headers=lead).json()
+    assert trees["trees"][0]["dbh_m"] == pytest.approx(0.30)
