@@ -172,3 +172,55 @@ def test_ray_outputs_are_byte_identical_to_the_local_pool(local_ray: None, tmp_p
     labels = [v for k, v in local.items() if k.startswith("export/training/label_2/")]
     assert sum(len(v.splitlines()) for v in labels) > 0
     assert np.frombuffer(local["export/training/velodyne/000000.bin"], np.float32).size > 0
+
+
+def test_an_ingest_job_runs_on_ray_with_progress(local_ray: None, tmp_path: Path) -> None:
+    """ARBORIST_EXECUTOR=ray through the job worker: the job's frames run as Ray tasks."""
+    from app.jobs.worker import Worker
+    from app.models import Job, JobStatus
+    from app.services import jobs as job_service
+    from tests.support.folders import make_folder
+
+    settings = Settings(data_dir=tmp_path / "data", executor="ray", heartbeat_s=0.2)
+    runtime = Runtime.open(settings)
+    try:
+        folder = make_folder(settings.data_dir / "incoming" / "walk", frames=4)
+        with session_scope(runtime.engine) as session:
+            job = job_service.enqueue(
+                session, kind="sequence.ingest", params={"path": str(folder), "name": "walk"},
+                actor_id=None, actor_role=None,
+            )  # fmt: skip
+            job_id = job.id
+        Worker(engine=runtime.engine, settings=settings).run_once()
+        with session_scope(runtime.engine) as session:
+            done = session.get(Job, job_id)
+            assert done is not None
+            assert done.status == JobStatus.succeeded, done.error
+            assert done.progress == 1.0
+            assert done.result["frames"] == 4
+    finally:
+        runtime.close()
+
+
+def test_cli_starts_its_own_local_ray_instance(tmp_path: Path) -> None:
+    """Without an initialized Ray, ARBORIST_EXECUTOR=ray starts a local instance of
+    ARBORIST_EXECUTOR_WORKERS CPUs in the command's process (and it goes away with it)."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.support.folders import make_folder
+
+    folder = make_folder(tmp_path / "walk", frames=3)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ARBORIST_", "RAY_"))}
+    env.update(
+        ARBORIST_DATA_DIR=str(tmp_path / "data"), ARBORIST_EXECUTOR="ray",
+        ARBORIST_EXECUTOR_WORKERS="2",
+    )  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli.main", "ingest", str(folder), "--name", "walk"],
+        cwd=Path(__file__).resolve().parents[1], env=env, capture_output=True, text=True,
+        timeout=300, check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "ingested sequence walk (id 1): 3 frames" in result.stdout
