@@ -23,9 +23,11 @@ from app.api.routes import (
     models,
     review,
     review_view,
+    sequence_status,
     sequences,
     users,
 )
+from app.api.routes.pages import LOGIN_PATHS, install_pages
 from app.api.routes.review_view import LazyReviewHub, ReviewHubPort
 from app.api.security import SecurityHeadersMiddleware, document_error_bodies
 from app.runtime import Runtime
@@ -39,9 +41,10 @@ PUBLIC_PATHS = frozenset({"/api/health", "/api/auth/login", "/", "/login", "/fav
 """Routes that answer without a user (besides ``/static`` and the API docs)."""
 
 LOGIN_PAGES = frozenset(
-    {"/sequences/{sequence_id}/review", "/sequences/{sequence_id}/review/{path:path}"}
+    {"/sequences/{sequence_id}/review", "/sequences/{sequence_id}/review/{path:path}", *LOGIN_PATHS}
 )
-"""Pages that send anonymous visitors to ``/login?next=...`` (their websocket closes with 4401)."""
+"""Pages that send anonymous visitors to ``/login?next=...`` (the review view's websocket closes
+with 4401)."""
 
 
 def create_app(settings: Settings | None = None, *, start_worker: bool | None = None) -> FastAPI:
@@ -82,6 +85,8 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         version=__version__,
         description="Stereo-camera forest recordings to labeled 3-D training sets and tree maps.",
         lifespan=lifespan,
+        docs_url=None,  # /docs and /redoc come from install_pages, with vendored assets
+        redoc_url=None,
     )
     install_error_handlers(app)
     document_error_bodies(app)
@@ -92,11 +97,12 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         window_s=resolved.login_window_s,
     )
     for module in (
-        health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit,
-        models, evaluations,
+        health, auth, users, sequence_status, sequences, clusters, review, review_view, datasets,
+        jobs, audit, models, evaluations,
     ):  # fmt: skip
         app.include_router(module.router)
     _mount_dashboard(app)
+    install_pages(app)
     return app
 
 

@@ -3,8 +3,8 @@
 The dashboard's pages load only same-origin module scripts and stylesheets, so they get a strict
 Content-Security-Policy. The 3-D review view is viser's single-file client (an inline, compressed
 script that decodes itself and starts workers from blob: URLs, injects its styles and talks over a
-same-origin websocket): its pages get a policy that allows exactly that, still same-origin only. FastAPI's API docs pages
-load Swagger UI / ReDoc from their CDN.
+same-origin websocket): its pages get a policy that allows exactly that, still same-origin only. The API
+docs pages load Swagger UI / ReDoc from ``static/vendor`` (no CDN).
 A response that already carries a ``Content-Security-Policy`` keeps it.
 """
 
@@ -30,13 +30,11 @@ REVIEW_CSP = (
     "object-src 'none'; base-uri 'self'; form-action 'self'; frame-ancestors 'none'"
 )
 DOCS_CSP = (
-    "default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-    "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net https://fonts.googleapis.com; "
-    "font-src 'self' data: https://fonts.gstatic.com; img-src 'self' data: https:; "
-    "connect-src 'self'; worker-src 'self' blob:; object-src 'none'; base-uri 'self'; "
-    "frame-ancestors 'none'"
+    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+    "font-src 'self' data:; img-src 'self' data:; connect-src 'self'; worker-src 'self' blob:; "
+    "object-src 'none'; base-uri 'self'; frame-ancestors 'none'"
 )
-"""FastAPI's /docs and /redoc pages: an inline bootstrap script and their CDN assets."""
+"""/docs and /redoc: an inline bootstrap script, Swagger UI / ReDoc from ``static/vendor``."""
 DOCS_PATHS = frozenset({"/docs", "/docs/oauth2-redirect", "/redoc"})
 _REVIEW_PATH = re.compile(r"^/sequences/\d+/review(/|$)")
 STATIC_HEADERS = {

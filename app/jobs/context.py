@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -9,6 +10,7 @@ from dataclasses import dataclass, field
 from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
+from app.services import job_logs
 from app.services import jobs as job_service
 from app.settings import Settings
 from pipeline.types import ProgressCallback
@@ -35,6 +37,9 @@ class JobContext:
     _stop: threading.Event = field(default_factory=threading.Event)
     _lost: bool = False
     _last_write: float = 0.0
+    _last_logged: str = ""
+    _last_log_time: float = 0.0
+    log_every_s: float = 5.0
 
     def progress(self, fraction: float, message: str | None = None, *, force: bool = False) -> None:
         now = time.monotonic()
@@ -49,7 +54,23 @@ class JobContext:
                     message=message,
                 )
             self.note_lease(owned=lease.owned, cancel_requested=lease.cancel_requested)
+            if message:
+                self._log_message(fraction, message, now)
         self.check_cancelled()
+
+    def log(self, text: str) -> None:
+        """Append a line to the job's log (``<data_dir>/logs/jobs/<id>.log``)."""
+        job_logs.append(self.settings.data_dir, self.job_id, text)
+
+    def _log_message(self, fraction: float, message: str, now: float) -> None:
+        """Log a progress message when its words change (not only its counts), or every
+        ``log_every_s`` seconds, so that a long stage leaves a readable trail."""
+        shape = re.sub(r"\d+", "#", message)
+        if shape == self._last_logged and now - self._last_log_time < self.log_every_s:
+            return
+        self._last_logged = shape
+        self._last_log_time = now
+        self.log(f"{round(100 * min(max(fraction, 0.0), 1.0)):3d} % {message}")
 
     def note_lease(self, *, owned: bool, cancel_requested: bool) -> None:
         if not owned:

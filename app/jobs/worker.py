@@ -7,6 +7,7 @@ worker died, so a worker killed mid-job never leaves its job ``running`` forever
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import socket
@@ -20,6 +21,7 @@ from sqlalchemy.engine import Engine
 from app.db.engine import session_scope
 from app.jobs.context import JobCancelled, JobContext
 from app.models import Job
+from app.services import job_logs
 from app.services import jobs as job_service
 from app.services.errors import DomainError
 from app.services.job_kinds import get_kind
@@ -94,11 +96,18 @@ class Worker:
             target=self._heartbeat, args=(ctx, beat_stop), name=f"heartbeat-{job.id}", daemon=True
         )
         beat.start()
+        ctx.log(
+            f"started {job.kind} (attempt {job.attempts} of {job.max_attempts}) on {self.worker_id}"
+        )
+        records = job_logs.ThreadLogHandler(data_dir=self.settings.data_dir, job_id=job.id)
+        logging.getLogger().addHandler(records)
         try:
             outcome = self._call_handler(job, ctx)
         finally:
+            logging.getLogger().removeHandler(records)
             beat_stop.set()
             beat.join()
+        ctx.log(_outcome_line(*outcome))
         with session_scope(self.engine) as session:
             kind, payload = outcome
             if kind == "succeeded":
@@ -163,3 +172,19 @@ class WorkerThread:
     def stop(self, timeout_s: float = 10.0) -> None:
         self.worker.stop()
         self._thread.join(timeout_s)
+
+
+def _outcome_line(kind: str, payload: object) -> str:
+    """The job log's last line: how the job ended (its summary, or the error's first line)."""
+    if kind == "cancelled":
+        return "cancelled"
+    if kind != "succeeded":
+        text = str(payload).strip()
+        return f"failed: {text.splitlines()[0] if text else 'error'}"
+    if not isinstance(payload, dict):
+        return "succeeded"
+    summary = payload.get("summary")
+    if isinstance(summary, str) and summary:
+        return f"succeeded: {summary}"
+    shown = {k: v for k, v in payload.items() if isinstance(v, int | float | str)}
+    return f"succeeded: {json.dumps(shown)}" if shown else "succeeded"

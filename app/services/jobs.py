@@ -69,14 +69,21 @@ def list_jobs(
     *,
     status: JobStatus | None = None,
     sequence_id: int | None = None,
+    kind: str | None = None,
+    created_by_id: int | None = None,
     limit: int = 100,
     offset: int = 0,
 ) -> list[Job]:
+    """Jobs newest first, filtered by status, sequence, kind and the user who launched them."""
     query = select(Job)
     if status is not None:
         query = query.where(Job.status == status)
     if sequence_id is not None:
         query = query.where(Job.sequence_id == sequence_id)
+    if kind is not None:
+        query = query.where(Job.kind == kind)
+    if created_by_id is not None:
+        query = query.where(Job.created_by_id == created_by_id)
     query = query.order_by(col(Job.id).desc()).offset(offset).limit(limit)
     return list(session.exec(query))
 

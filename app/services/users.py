@@ -8,7 +8,7 @@ from app.models import Role, User, UserCreate, UserUpdate
 from app.services import audit
 from app.services import auth as auth_service
 from app.services.errors import Conflict, InvalidInput, NotFound
-from app.services.passwords import MIN_PASSWORD_LENGTH, hash_password
+from app.services.passwords import MIN_PASSWORD_LENGTH, generate_password, hash_password
 
 
 def _public(user: User) -> dict[str, object]:
@@ -112,3 +112,21 @@ def update_user(
 def _active_admin_count(session: Session) -> int:
     query = select(User).where(User.role == Role.admin, col(User.is_active).is_(True))
     return len(list(session.exec(query)))
+
+
+def reset_password(
+    session: Session, *, user_id: int, actor_id: int | None = None
+) -> tuple[User, str]:
+    """Give a user a new generated password (returned once, never stored in clear) and sign
+    them out everywhere. Commits (through :func:`update_user`)."""
+    password = generate_password()
+    user = update_user(
+        session, user_id=user_id, data=UserUpdate(password=password), actor_id=actor_id
+    )
+    return user, password
+
+
+def user_names(session: Session) -> list[tuple[int, str]]:
+    """``(id, username)`` of every user, for showing who launched or reviewed what."""
+    rows = session.exec(select(User.id, User.username).order_by(col(User.id))).all()
+    return [(int(i), str(n)) for i, n in rows if i is not None]

@@ -5,6 +5,8 @@
 
 import { api } from "./api.js";
 import { JobForm, kindLabel, parseProblems } from "./job-form.js";
+import { renderNav } from "./nav.js";
+import { STAGE_LABELS } from "./stages.js";
 
 const POLL_MS = 1500;
 const SEQUENCES_MAX_AGE_MS = 15000;
@@ -144,7 +146,7 @@ function renderSequences(list) {
   const tbody = $("sequences-table").tBodies[0];
   const rows = list.map((s) => {
     const nameCell = el("td", { className: "cell-name" }, [
-      el("span", { className: "seq-name", text: s.name }),
+      el("a", { className: "seq-name", text: s.name, attrs: { href: `/sequences/${s.id}` } }),
       s.description ? el("span", { className: "sub", text: s.description }) : null,
     ]);
     if (s.source) nameCell.title = `Source: ${s.source}`;
@@ -167,7 +169,7 @@ function renderSequences(list) {
     const tr = el("tr", { dataset: { sequenceId: s.id, status: s.status } }, [
       nameCell,
       el("td", { className: "num", text: Number(s.frame_count).toLocaleString() }),
-      el("td", {}, [el("span", { className: `badge badge-seq-${s.status}`, text: s.status })]),
+      el("td", { className: "cell-stage" }, [el("span", { className: `badge badge-seq-${s.status}`, text: s.status })]),
       reviewCell,
       el("td", {}, [created]),
     ]);
@@ -194,7 +196,33 @@ function renderProgress(tr, progress) {
   setText(counts, `${progress.reviewed.toLocaleString()} reviewed · ${progress.remaining.toLocaleString()} remaining`);
 }
 
+/** The status cell: the last stage done (not "ready" for everything) and the next step. */
+function renderStage(tr, status) {
+  const done = status.stages.filter((stage) => stage.done);
+  const last = done.length ? done[done.length - 1].stage : null;
+  const label = last ? STAGE_LABELS[last] || last : "Not ingested";
+  const badge = el("span", { className: `badge badge-stage badge-stage-${last || "none"}`, text: label });
+  const next = el("span", { className: "sub", text: status.next.kind ? `Next: ${status.next.label}` : status.next.label });
+  next.title = status.next.explanation;
+  tr.dataset.stage = last || "none";
+  tr.querySelector(".cell-stage").replaceChildren(badge, next);
+}
+
+async function loadStages() {
+  let page;
+  try {
+    page = await api("/api/sequences/status", { redirectOn401: false });
+  } catch {
+    return; // the list keeps the stored status until the next refresh
+  }
+  for (const status of page.data || []) {
+    const tr = $("sequences-table").querySelector(`tr[data-sequence-id="${status.sequence_id}"]`);
+    if (tr) renderStage(tr, status);
+  }
+}
+
 async function loadProgress(list) {
+  loadStages();
   const ready = list.filter((s) => s.status === "ready").slice(0, 100);
   await Promise.all(
     ready.map(async (s) => {
@@ -585,6 +613,7 @@ async function start() {
   state.canLead = (ROLE_RANK[user.role] ?? -1) >= ROLE_RANK.lead;
   document.body.dataset.role = user.role;
   showUser(user);
+  renderNav("dashboard", user);
 
   $("logout").addEventListener("click", logout);
   $("sequences-refresh").addEventListener("click", loadSequences);

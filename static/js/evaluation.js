@@ -2,6 +2,7 @@
 // tables from report.json) and launching an evaluation. textContent only for server text.
 
 import { api } from "./api.js";
+import { startPage } from "./nav.js";
 import { $, ROLE_RANK, el, num, show } from "./dom.js";
 
 const PLOTS = [
@@ -74,7 +75,7 @@ function renderReport(evaluation) {
 
 async function select(id) {
   state.selected = id;
-  history.replaceState(null, "", `#evaluation-${id}`);
+  history.replaceState(null, "", `/evaluations/${id}`);
   renderReport(await api(`/api/evaluations/${id}`));
 }
 
@@ -86,7 +87,7 @@ async function loadList() {
     const tr = el("tr");
     const cell = el("td");
     const link = el("a", `#${e.id}${e.track ? " (with tracker)" : ""}`);
-    link.href = `#evaluation-${e.id}`;
+    link.href = `/evaluations/${e.id}`;
     link.addEventListener("click", (event) => {
       event.preventDefault();
       select(e.id);
@@ -135,18 +136,17 @@ async function setUpLaunch() {
 async function start() {
   let user;
   try {
-    user = await api("/api/auth/me");
-  } catch (err) {
-    if (err.status !== 401) show($("page-error"), err.detail || err.message);
-    return;
+    user = await startPage("evaluations");
+  } catch {
+    return; // not signed in (api() goes to the login page) or unreachable (the banner says so)
   }
-  $("user-line").textContent = `${user.username} (${user.role})`;
   try {
     const sequences = await api("/api/sequences");
     for (const s of sequences.data) state.sequences.set(s.id, s);
     if ((ROLE_RANK[user.role] ?? -1) >= ROLE_RANK.lead) await setUpLaunch();
     const list = await loadList();
-    const match = /^#evaluation-(\d+)$/.exec(window.location.hash);
+    const match = /^\/evaluations\/(\d+)$/.exec(window.location.pathname)
+      || /^#evaluation-(\d+)$/.exec(window.location.hash);
     if (match) await select(Number(match[1]));
     else if (list.length) await select(list[0].id);
   } catch (err) {

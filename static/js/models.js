@@ -2,6 +2,7 @@
 // and "detect on a sequence". Server text goes into the DOM through textContent only.
 
 import { api } from "./api.js";
+import { startPage } from "./nav.js";
 import { $, ROLE_RANK, el, num, show } from "./dom.js";
 
 const POLL_MS = 2000;
@@ -287,12 +288,10 @@ async function setUpDetect() {
 async function start() {
   let user;
   try {
-    user = await api("/api/auth/me");
-  } catch (err) {
-    if (err.status !== 401) show($("page-error"), err.detail || err.message);
-    return;
+    user = await startPage("models");
+  } catch {
+    return; // not signed in (api() goes to the login page) or unreachable (the banner says so)
   }
-  $("user-line").textContent = `${user.username} (${user.role})`;
   state.canLead = (ROLE_RANK[user.role] ?? -1) >= ROLE_RANK.lead;
   const match = /^#model-(\d+)$/.exec(window.location.hash);
   if (match) state.selected = Number(match[1]);

@@ -125,11 +125,16 @@ def test_dashboard_shows_user_sequences_and_live_jobs(
     expect(page.locator("#launch-form")).to_be_visible()
     expect(page.locator("#live-status")).to_have_attribute("data-state", "live")
 
-    # Fresh server: the empty state tells how to add sequences.
+    # Without sequences (this test may run first on the shared server, or after others made
+    # some), the empty state tells how to add them; with some, the table shows instead.
     empty = page.locator("#sequences-empty")
-    expect(empty).to_be_visible()
-    expect(empty).to_contain_text("arborist ingest DIR --name NAME")
-    expect(empty).to_contain_text("arborist simulate")
+    if page.request.get("/api/sequences").json()["data"]:
+        expect(page.locator("#sequences-table")).to_be_visible()
+        expect(empty).to_be_hidden()
+    else:
+        expect(empty).to_be_visible()
+        expect(empty).to_contain_text("arborist ingest DIR --name NAME")
+        expect(empty).to_contain_text("arborist simulate")
 
     sequence = create_sequence(page, "plot-a")
     response = page.request.post(

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Any
+
+from fastapi import APIRouter, status
 from fastapi.responses import StreamingResponse
 
 from app.api.deps import LeadUser, RuntimeDep, SessionDep, ViewerUser
 from app.api.listing import Page
 from app.api.params import IdPath
 from app.models import DatasetPublic
-from app.services import dataset_archive
+from app.services import dataset_admin, dataset_archive
 from app.services import exports as export_service
 
 router = APIRouter(prefix="/api/datasets", tags=["datasets"])
@@ -24,6 +26,30 @@ def list_datasets(_user: ViewerUser, session: SessionDep) -> Page[DatasetPublic]
 @router.get("/{dataset_id}")
 def get_dataset(dataset_id: IdPath, _user: ViewerUser, session: SessionDep) -> DatasetPublic:
     return DatasetPublic.model_validate(export_service.get_dataset(session, dataset_id=dataset_id))
+
+
+@router.get("/{dataset_id}/details")
+def get_dataset_details(
+    dataset_id: IdPath, _user: ViewerUser, session: SessionDep, runtime: RuntimeDep
+) -> dict[str, Any]:
+    """Size on disk, file count and manifest of an export; ``present`` is false when its folder
+    is gone (``problem`` says why)."""
+    dataset = export_service.get_dataset(session, dataset_id=dataset_id)
+    return dataset_admin.dataset_details(
+        dataset, data_dir=runtime.settings.data_dir,
+        export_roots=runtime.settings.allowed_export_roots,
+    )  # fmt: skip
+
+
+@router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_dataset(
+    dataset_id: IdPath, lead: LeadUser, session: SessionDep, runtime: RuntimeDep
+) -> None:
+    """Delete an export (leads): its record, then its folder. 409 while a training job reads it."""
+    dataset_admin.delete_dataset(
+        session, dataset_id=dataset_id, data_dir=runtime.settings.data_dir,
+        export_roots=runtime.settings.allowed_export_roots, actor_id=lead.id,
+    )  # fmt: skip
 
 
 @router.get(

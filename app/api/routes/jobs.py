@@ -13,6 +13,7 @@ from app.api.params import BodyId, IdPath, IdQuery, OffsetQuery, check_json_inte
 from app.jobs.registry import all_kinds
 from app.models import JobPublic, JobStatus, Role
 from app.services import exports as export_service
+from app.services import job_logs
 from app.services import jobs as job_service
 from app.settings import Settings
 
@@ -43,12 +44,17 @@ def list_jobs(
     session: SessionDep,
     status_: Annotated[JobStatus | None, Query(alias="status")] = None,
     sequence_id: IdQuery = None,
+    kind: Annotated[str | None, Query(min_length=1, max_length=64)] = None,
+    created_by_id: IdQuery = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: OffsetQuery = 0,
 ) -> Page[JobPublic]:
+    """Jobs, newest first; filter by ``status``, ``sequence_id``, ``kind`` and ``created_by_id``
+    (the user who launched them)."""
     rows = job_service.list_jobs(
-        session, status=status_, sequence_id=sequence_id, limit=limit, offset=offset
-    )
+        session, status=status_, sequence_id=sequence_id, kind=kind,
+        created_by_id=created_by_id, limit=limit, offset=offset,
+    )  # fmt: skip
     data = [JobPublic.model_validate(j) for j in rows]
     return Page(data=data, count=len(data))
 
@@ -87,6 +93,26 @@ def launch_job(
 @router.get("/{job_id}")
 def get_job(job_id: IdPath, _user: ViewerUser, session: SessionDep) -> JobPublic:
     return JobPublic.model_validate(job_service.get_job(session, job_id=job_id))
+
+
+class JobLog(BaseModel):
+    job_id: int
+    lines: list[str] = Field(description="The last lines of the job's log, oldest first.")
+    truncated: bool = Field(description="Older lines were left out.")
+
+
+@router.get("/{job_id}/log")
+def get_job_log(
+    job_id: IdPath,
+    _user: ViewerUser,
+    session: SessionDep,
+    runtime: RuntimeDep,
+    lines: Annotated[int, Query(ge=1, le=5000)] = 200,
+) -> JobLog:
+    """The tail of the job's log: its start, progress messages, warnings and how it ended."""
+    job_service.get_job(session, job_id=job_id)  # 404 for an unknown job
+    tail, truncated = job_logs.tail(runtime.settings.data_dir, job_id, lines=lines)
+    return JobLog(job_id=job_id, lines=tail, truncated=truncated)
 
 
 @router.post("/{job_id}/cancel")

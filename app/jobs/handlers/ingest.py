@@ -14,6 +14,7 @@ from app.services import ingest as ingest_service
 
 def ingest_recording(ctx: JobContext, params: IngestParams) -> dict[str, Any]:
     settings = ctx.settings
+    ctx.progress(0.0, f"checking the recording {params.path}", force=True)
     path = ingest_service.check_import_path(Path(params.path), settings.allowed_import_roots)
     ctx.progress(0.0, f"reading {path}", force=True)
     with executor_scope(settings) as executor, session_scope(ctx.engine) as session:

@@ -52,7 +52,8 @@ def _has_checkpoint(ctx: JobContext, params: model_service.TrainSpec) -> bool:
 
 
 def detect(ctx: JobContext, params: detection_service.DetectJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = f"detecting trees with {params.model}"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         run = detection_service.detect(
             session,
             data_dir=ctx.settings.data_dir,
@@ -73,7 +74,8 @@ def detect(ctx: JobContext, params: detection_service.DetectJobParams) -> dict[s
 
 
 def track(ctx: JobContext, params: tracking_service.TrackJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = f"tracking the trees detected by {params.model}"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         run = tracking_service.track(
             session,
             data_dir=ctx.settings.data_dir,
@@ -89,7 +91,8 @@ def track(ctx: JobContext, params: tracking_service.TrackJobParams) -> dict[str,
 
 
 def evaluate(ctx: JobContext, params: evaluation_service.EvaluateJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = f"evaluating {', '.join(params.models)} against the ground truth"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         evaluation = evaluation_service.evaluate(
             session,
             data_dir=ctx.settings.data_dir,

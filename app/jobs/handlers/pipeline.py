@@ -15,7 +15,8 @@ from app.services import mapping as mapping_service
 
 
 def fuse(ctx: JobContext, params: mapping_service.FuseJobParams) -> dict[str, Any]:
-    with stage(ctx) as (session, executor, progress):
+    message = "fusing the posed frames into a global map"
+    with stage(ctx, message=message) as (session, executor, progress):
         sequence = mapping_service.fuse_sequence(
             session,
             data_dir=ctx.settings.data_dir,
@@ -72,7 +73,9 @@ def seed_review(ctx: JobContext, params: clustering_service.SeedJobParams) -> di
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
     """``labels.generate``; with ``sparsify`` set, the sparse frames too, in the same pass."""
     extra: dict[str, Any] = {}
-    with stage(ctx) as (session, executor, progress):
+    what = "labels" if params.sparsify is None else "labels and sparse frames"
+    message = f"deriving per-frame {what} from the reviewed clusters"
+    with stage(ctx, message=message) as (session, executor, progress):
         if params.sparsify is None:
             label_set = labeling_service.generate_labels(
                 session, data_dir=ctx.settings.data_dir, sequence_id=params.sequence_id,
@@ -94,7 +97,8 @@ def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str
 
 
 def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = "sparsifying the frames to pseudo-lidar sweeps"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         total = labeling_service.sparsify_sequence(
             session,
             data_dir=ctx.settings.data_dir,
@@ -108,7 +112,8 @@ def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dic
 
 
 def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = f"exporting the dataset {params.name}"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         dataset = export_service.export_dataset(
             session,
             data_dir=ctx.settings.data_dir,
@@ -123,7 +128,8 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
 
 
 def baseline(ctx: JobContext, params: detection_service.BaselineJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = "running the single-frame DBSCAN baseline on every frame"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         count = detection_service.run_baseline(
             session,
             data_dir=ctx.settings.data_dir,

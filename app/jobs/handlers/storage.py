@@ -14,6 +14,7 @@ from pipeline.io.arraystore import ArrayStore, verify_array
 
 
 def verify_sequence_storage(ctx: JobContext, params: VerifyStorageParams) -> dict[str, Any]:
+    ctx.progress(0.0, "listing the stored arrays", force=True)
     with session_scope(ctx.engine) as session:
         sequence = sequence_service.get_sequence(session, sequence_id=params.sequence_id)
         root = sequence_service.storage_path(ctx.settings.data_dir, sequence)
