@@ -25,6 +25,7 @@ from app.api.routes import (
     review_view,
     sequence_status,
     sequences,
+    tasks,
     users,
 )
 from app.api.routes.pages import LOGIN_PATHS, install_pages
@@ -98,7 +99,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
     )
     for module in (
         health, auth, users, sequence_status, sequences, clusters, review, review_view, datasets,
-        jobs, audit, models, evaluations,
+        jobs, audit, models, evaluations, tasks,
     ):  # fmt: skip
         app.include_router(module.router)
     _mount_dashboard(app)
