@@ -116,7 +116,9 @@ def sequence_status(session: Session, *, sequence: Sequence, data_dir: Path) -> 
             "stage": "clustered",
             "done": clustered,
             "detail": (
-                f"run {run.id}: {total} clusters" if run is not None else "not clustered yet"
+                f"run {run.id}: {total} clusters ({progress.candidate} of them candidates)"
+                if run is not None
+                else "not clustered yet"
             ),
         },
         {

@@ -52,6 +52,7 @@ function render(jobs) {
     const o = outcome(job);
     const tr = el("tr");
     tr.dataset.jobId = job.id;
+    tr.dataset.kind = job.kind;
     tr.dataset.status = job.status;
     if (o.attention) tr.dataset.attention = "warning";
     const link = el("a", `#${job.id}`, "job-id");

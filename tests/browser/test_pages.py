@@ -155,10 +155,11 @@ def test_lead_launches_jobs_from_the_sequence_page_and_follows_them(
     # The Jobs page filters by kind.
     page.goto("/jobs?kind=map.fuse")
     expect(page.locator("#filter-kind")).to_have_value("map.fuse")
-    expect(page.locator("#jobs-table tbody tr")).to_have_count(1)
     expect(page.locator(f'#jobs-table tr[data-job-id="{job_id}"]')).to_be_visible()
+    expect(page.locator('#jobs-table tbody tr:not([data-kind="map.fuse"])')).to_have_count(0)
     page.select_option("#filter-kind", "")
-    expect(page.locator("#jobs-table tbody tr")).to_have_count(2)
+    expect(page.locator('#jobs-table tbody tr[data-kind="map.cluster"]').first).to_be_visible()
+    assert "kind=" not in page.url
     assert page_errors == []
 
 
