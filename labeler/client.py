@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
 import numpy as np
@@ -27,6 +27,7 @@ from app.models import Role
 from app.services import auth as auth_service
 from app.services import review
 from app.services.errors import Conflict, DomainError
+from labeler.cluster_filter import ClusterFilter
 from labeler.display import DisplayExtras
 from labeler.drawing import RECT_NODE, DrawTool
 from labeler.geometry import pick_box
@@ -61,6 +62,8 @@ class ClientSession:
         self._x = _Extras()
         self.drawing = DrawTool()
         self.display = DisplayExtras()
+        self.cluster_filter = ClusterFilter()
+        """Which clusters the "Cluster" list offers (:mod:`labeler.cluster_filter`)."""
         self._closed = False
 
     # -- reading ------------------------------------------------------------------------------------
@@ -88,17 +91,37 @@ class ClientSession:
             p = state.progress
             text = p.summary  # the one count: the dashboard and the demo say the same
             history = [] if info is None else history_lines(self.scene.engine, cluster_id=info.id)
+            listed = self.cluster_filter.apply(state.clusters.values(), keep=self.selected)
+            matching = sum(1 for c in state.clusters.values() if self.cluster_filter.accepts(c))
+            list_text = (
+                f"List: {matching} of {len(state.clusters)} clusters match the filter"
+                if self.cluster_filter.active
+                else f"List: all {len(state.clusters)} clusters"
+            )
             return PanelState(
                 selected=info,
                 mode=self.mode,
                 merge_keep=self._x.merge_keep,
-                options=[NO_SELECTION, *(c.describe() for c in state.clusters.values())],
+                options=[NO_SELECTION, *(c.describe() for c in listed)],
+                list_text=list_text,
                 progress_text=text,
                 review_complete=p.review_complete,
                 history=history,
                 draw_box=self.drawing.box,
                 rect_points=0 if self.drawing.rect is None else len(self.drawing.rect),
             )
+
+    def set_filter(self, **changes: Any) -> bool:
+        """Change the cluster list filter (``status``, ``min_points``, ``min_diameter_cm``,
+        ``max_diameter_cm``); a bad value is reported and changes nothing."""
+        with self.lock:
+            try:
+                self.cluster_filter = replace(self.cluster_filter, **changes)
+            except ValueError as exc:
+                self.view.notify("Filter not changed", str(exc), kind="error")
+                return False
+            self.render()
+            return True
 
     def render(self) -> None:
         """Show the current state (panel, selection box)."""

@@ -26,6 +26,7 @@ from app.db.engine import session_scope
 from app.services import review_view, sequences, users
 from app.services.errors import NotFound
 from app.settings import Settings
+from labeler.chrome import configure_server
 from labeler.panel import ViserClientView
 from labeler.scene import SequenceScene
 from labeler.session import Actor, ReviewSession
@@ -152,6 +153,7 @@ class ReviewHub:
         try:
             running = SequenceServer(sequence_id, server, scene, server.get_port())
             on_raw_connect(server, lambda client_id: self._check_ticket(running, client_id))
+            configure_server(server)  # theme and legend first: ahead of the map in every client
             scene.attach(server)
 
             @server.on_client_connect

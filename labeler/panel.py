@@ -3,9 +3,12 @@
 Button labels are part of the interface (the proxy's keyboard script and the browser tests click them
 by label): "Accept", "Delete", "Restore", "Promote", "Next unreviewed", "Previous unreviewed", "Undo",
 "Redo", "Fit box", "Merge", "Split", "Draw box", "Add tree from box", "Toggle ground", "Full detail",
-"Mark review complete"; the dropdown "Cluster"; the "Layers" and "Replay" folders
-(:mod:`labeler.layer_view`); the number inputs "Box x" ... "Box dz" (world
-coordinates, metres). Hotkeys (viser's command palette, no modifier): a d r p n b u y f g.
+"Mark review complete" (which asks first: "Yes, mark complete" / "Cancel"); the dropdown
+"Cluster" and its filter ("Show", "Min points", "Min diameter (cm)", "Max diameter (cm)"); the
+"Layers" and "Replay" folders (:mod:`labeler.layer_view`); the number inputs "Box x (m)" ...
+"Box dz (m)" (world coordinates, metres; shown while a box is being drawn). Hotkeys (viser's
+command palette, no modifier): a d r p n b u y f g. Buttons are coloured by what they do: Accept and
+Promote green, Delete red, Restore orange. The legend and the loading state: :mod:`labeler.chrome`.
 """
 
 from __future__ import annotations
@@ -19,13 +22,15 @@ import numpy.typing as npt
 import viser
 
 from app.models import Role
+from labeler.chrome import LoadingState
+from labeler.cluster_filter import STATUS_CHOICES
 from labeler.drawing import RECT_NODE
 from labeler.geometry import CameraView, box_segments
 from labeler.layer_view import LayerControls
 from labeler.scene import GROUND_NODE, MAP_NODE
 from labeler.session import ReviewSession
-from labeler.state import DRAW_COLOR, SELECTED_COLOR, STATUS_COLORS
-from labeler.view import NO_SELECTION, NoticeKind, PanelState, option_id
+from labeler.state import DRAW_COLOR, SELECTED_COLOR
+from labeler.view import NO_SELECTION, NoticeKind, PanelState, info_markdown, option_id
 from pipeline.geometry.boxes import Box3D
 
 log = logging.getLogger(__name__)
@@ -47,22 +52,31 @@ HOTKEYS: tuple[tuple[str, str, str], ...] = (
     ("F", "Fit the box", "fit_box"),
     ("G", "Show or hide the ground", "toggle_ground"),
 )
-BOX_INPUTS = (("Box x", "x"), ("Box y", "y"), ("Box z", "z"),
-              ("Box dx", "dx"), ("Box dy", "dy"), ("Box dz", "dz"))  # fmt: skip
+BOX_INPUTS = (("Box x (m)", "x"), ("Box y (m)", "y"), ("Box z (m)", "z"),
+              ("Box dx (m)", "dx"), ("Box dy (m)", "dy"), ("Box dz (m)", "dz"))  # fmt: skip
 _COLORS: dict[str, Literal["green", "red", "blue"]] = {
     "ok": "green",
     "error": "red",
     "info": "blue",
 }
-
-
-def legend_html() -> str:
-    items = "".join(
-        f'<span style="display:inline-block;width:0.8em;height:0.8em;margin:0 0.3em 0 0.8em;'
-        f'background:rgb{color}"></span>{status}'
-        for status, color in STATUS_COLORS.items()
-    )
-    return f'<div style="font-size:0.85em">{items}</div>'
+ButtonColor = Literal["green", "teal", "red", "orange", "gray", "blue", "cyan", "violet"]
+BUTTON_COLORS: dict[str, ButtonColor] = {
+    "Accept": "green",
+    "Promote": "teal",
+    "Delete": "red",
+    "Restore": "orange",
+    "Undo": "gray",
+    "Redo": "gray",
+    "Draw box": "cyan",
+    "Add tree from box": "green",
+    "Add tree from selection": "green",
+    "Mark review complete": "violet",
+}
+"""Accept green, Delete red: what a button does shows before it is read."""
+CONFIRM_LABEL = "Yes, mark complete"
+CANCEL_LABEL = "Cancel"
+FILTER_INPUTS = (("Min points", "min_points", 1), ("Min diameter (cm)", "min_diameter_cm", 0.5),
+                 ("Max diameter (cm)", "max_diameter_cm", 0.5))  # fmt: skip
 
 
 class ViserClientView:
@@ -85,13 +99,16 @@ class ViserClientView:
         """Build the GUI for ``session`` and register scene events."""
         self.session = session
         gui = self.client.gui
+        loading = LoadingState(self.client, points=len(session.scene.map.lod))
         actor = session.actor
         read_only = "" if Role(actor.role).at_least(Role.annotator) else " — read only"
         gui.add_markdown(f"**{self.title}** · {actor.username} ({actor.role}){read_only}")
         self._progress = gui.add_markdown("")
-        gui.add_html(legend_html())
         self._dropdown = gui.add_dropdown("Cluster", [NO_SELECTION])
         self._dropdown.on_update(self._guard(self._on_dropdown))
+        self._list_text = gui.add_markdown("")
+        self._build_filter(session)
+        loading.step(30.0, "building the panel")
         with gui.add_folder("Review"):
             for label, method in (
                 ("Accept", session.accept), ("Delete", session.delete),
@@ -115,8 +132,9 @@ class ViserClientView:
             parts.on_update(self._guard(parts_changed))
         with gui.add_folder("Draw"):
             self._button("Draw box", session.start_draw)
+            self._draw_hint = gui.add_markdown("Draw box places a box to edit here (metres).")
             for label, key in BOX_INPUTS:
-                handle = gui.add_number(label, 0.0, step=0.001)
+                handle = gui.add_number(label, 0.0, step=0.001, visible=False)
                 handle.on_update(self._guard(self._box_input(key, handle)))
                 self._box_inputs[key] = handle
             self._button("Add tree from box", session.add_tree_from_box)
@@ -128,13 +146,59 @@ class ViserClientView:
         self.layers = LayerControls(self.client, session.scene)
         self.layers.build(self._guard)
         self._info = gui.add_markdown("")
-        self._button("Mark review complete", session.mark_review_complete)
+        self._button("Mark review complete", self._confirm_complete)
         for key, label, name in HOTKEYS:
             command = gui.add_command(label, hotkey=key)  # type: ignore[arg-type]
             command.on_trigger(self._guard(_call(getattr(session, name))))
         self.client.scene.on_click()(self._guard(self._on_click))
         self.client.scene.on_rect_select(modifier="shift")(self._guard(self._on_rect))
         session.render()
+        loading.wait_for_map()
+
+    def _build_filter(self, session: ReviewSession) -> None:
+        """The "Find clusters" folder: which clusters the "Cluster" list offers."""
+        gui = self.client.gui
+        with gui.add_folder("Find clusters", expand_by_default=False):
+            show = gui.add_dropdown("Show", list(STATUS_CHOICES), initial_value=STATUS_CHOICES[0])
+
+            def status_changed(event: Any) -> None:
+                if event.client is not None:
+                    session.set_filter(status=str(show.value))
+
+            show.on_update(self._guard(status_changed))
+            for label, key, step in FILTER_INPUTS:
+                handle = gui.add_number(label, 0, min=0, step=step, hint="0: no limit")
+                handle.on_update(self._guard(self._filter_input(session, key, handle)))
+
+    def _filter_input(
+        self, session: ReviewSession, key: str, handle: viser.GuiNumberHandle[Any]
+    ) -> Callable[[Any], None]:
+        def changed(event: Any) -> None:
+            if event.client is not None:
+                value = handle.value
+                session.set_filter(**{key: int(value) if key == "min_points" else float(value)})
+
+        return changed
+
+    def _confirm_complete(self) -> None:
+        """Ask before marking the review complete (it ends the review of the sequence)."""
+        session = self.session
+        assert session is not None
+        gui = self.client.gui
+        with gui.add_modal("Mark the review complete?") as modal:
+            gui.add_markdown(
+                f"{session.panel().progress_text}.\n\nLabels and exports treat a complete review "
+                "as final; a lead can send it back for a second review."
+            )
+            yes = gui.add_button(CONFIRM_LABEL, color="violet")
+            no = gui.add_button(CANCEL_LABEL, color="gray")
+
+        def confirm(_event: Any) -> None:
+            modal.close()
+            session.mark_review_complete()
+
+        yes.on_click(self._guard(confirm))
+        no.on_click(self._guard(lambda _event: modal.close()))
 
     def close(self) -> None:
         """The client left: stop its replay."""
@@ -145,7 +209,9 @@ class ViserClientView:
         """A button; editing ones are disabled for users below the annotator role."""
         assert self.session is not None
         read_only = not Role(self.session.actor.role).at_least(Role.annotator)
-        button = self.client.gui.add_button(label, disabled=edits and read_only)
+        button = self.client.gui.add_button(
+            label, disabled=edits and read_only, color=BUTTON_COLORS.get(label)
+        )
         button.on_click(self._guard(_call(action)))
 
     def _guard(self, fn: Callable[[Any], Any]) -> Callable[[Any], None]:
@@ -210,9 +276,16 @@ class ViserClientView:
         selected = panel.selected.describe() if panel.selected else NO_SELECTION
         if selected in options and self._dropdown.value != selected:
             self._dropdown.value = selected  # type: ignore[misc]
-        info = _info_markdown(panel)
+        if self._list_text.content != panel.list_text:
+            self._list_text.content = panel.list_text
+        info = info_markdown(panel)
         if self._info.content != info:
             self._info.content = info
+        drawing = panel.draw_box is not None
+        if self._draw_hint.visible == drawing:
+            self._draw_hint.visible = not drawing
+            for handle in self._box_inputs.values():
+                handle.visible = drawing
         if panel.draw_box is not None:
             box = panel.draw_box
             for key, value in zip(
@@ -303,35 +376,3 @@ def _call(action: Callable[[], Any]) -> Callable[[Any], None]:
         action()
 
     return run
-
-
-def _info_markdown(panel: PanelState) -> str:
-    lines: list[str] = []
-    if panel.mode == "merge":
-        lines.append(f"**Merging into cluster {panel.merge_keep}: pick the other cluster.**\n")
-    info = panel.selected
-    if info is None:
-        lines.append("No cluster selected.")
-    else:
-        b = info.box
-        dbh = "—" if info.diameter_m is None else f"{info.diameter_m * 100:.1f} cm"
-        height = "—" if info.height_m is None else f"{info.height_m:.2f} m"
-        lines += [
-            f"**Cluster {info.id}** ({info.source})",
-            "",
-            "| | |",
-            "|---|---|",
-            f"| status | {info.status} |",
-            f"| version | {info.version} |",
-            f"| points | {info.point_count} |",
-            f"| size (dx dy dz) | {b.dx:.2f} {b.dy:.2f} {b.dz:.2f} m |",
-            f"| trunk diameter | {dbh} |",
-            f"| height | {height} |",
-        ]
-        if info.note:
-            lines.append(f"| note | {info.note} |")
-        lines += ["", "**History**", ""]
-        lines += [f"- {line}" for line in panel.history] or ["- (no edits yet)"]
-    if panel.rect_points:
-        lines.append(f"\n{panel.rect_points} points selected.")
-    return "\n".join(lines)

@@ -52,8 +52,11 @@ class ClusterInfo:
     note: str
 
     def describe(self) -> str:
-        """The dropdown entry: ``#id status points``."""
-        return f"#{self.id} {self.status} {self.point_count} pts"
+        """The dropdown entry: ``#id status points`` (and the trunk diameter when measured)."""
+        text = f"#{self.id} {self.status} {self.point_count} pts"
+        if self.diameter_m is not None:
+            text += f" · ⌀ {self.diameter_m * 100:.0f} cm"
+        return text
 
 
 @dataclass

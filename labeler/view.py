@@ -46,6 +46,8 @@ class PanelState:
     history: list[str]
     draw_box: Box3D | None
     rect_points: int
+    list_text: str = ""
+    """How many clusters the (filtered) list offers."""
 
 
 class SessionView(Protocol):
@@ -72,3 +74,36 @@ def option_id(option: str) -> int | None:
     """The cluster id of a ``"#12 proposed 345 pts"`` dropdown entry (None for the placeholder)."""
     head = option.split(" ", 1)[0]
     return int(head[1:]) if head.startswith("#") and head[1:].isdigit() else None
+
+
+def info_markdown(panel: PanelState) -> str:
+    """The panel's selected-cluster table, merge hint and rectangle count (markdown)."""
+    lines: list[str] = []
+    if panel.mode == "merge":
+        lines.append(f"**Merging into cluster {panel.merge_keep}: pick the other cluster.**\n")
+    info = panel.selected
+    if info is None:
+        lines.append("No cluster selected.")
+    else:
+        b = info.box
+        dbh = "—" if info.diameter_m is None else f"{info.diameter_m * 100:.1f} cm"
+        height = "—" if info.height_m is None else f"{info.height_m:.2f} m"
+        lines += [
+            f"**Cluster {info.id}** ({info.source})",
+            "",
+            "| | |",
+            "|---|---|",
+            f"| status | {info.status} |",
+            f"| version | {info.version} |",
+            f"| points | {info.point_count} |",
+            f"| size (dx dy dz) | {b.dx:.2f} {b.dy:.2f} {b.dz:.2f} m |",
+            f"| trunk diameter | {dbh} |",
+            f"| height | {height} |",
+        ]
+        if info.note:
+            lines.append(f"| note | {info.note} |")
+        lines += ["", "**History**", ""]
+        lines += [f"- {line}" for line in panel.history] or ["- (no edits yet)"]
+    if panel.rect_points:
+        lines.append(f"\n{panel.rect_points} points selected.")
+    return "\n".join(lines)

@@ -428,3 +428,30 @@ def test_a_new_clustering_run_replaces_the_map_and_resets_client_extras(
     assert s.selected is None  # cluster A belongs to the old run
     assert view.clouds == {}  # ground and full detail were dropped with the old map
     assert s.next_unreviewed() == next(iter(scene.state.clusters))
+
+
+def test_cluster_list_filter_by_status_size_and_diameter(
+    session: Session, scene: SequenceScene, toy: ToyRun, ann: User
+) -> None:
+    from labeler.cluster_filter import ClusterFilter
+
+    s, view = _session(scene, ann)
+    assert s.panel().list_text == "List: all 3 clusters"
+    s.select(toy.a)
+    s.accept()
+    s.select(None)
+    assert s.set_filter(status="proposed")
+    assert [option_id(o) for o in s.panel().options] == [None, toy.b, toy.d]
+    assert s.panel().list_text == "List: 2 of 3 clusters match the filter"
+    assert s.set_filter(status="all", min_points=7)  # A has 6 points, B and D 7
+    assert [option_id(o) for o in s.panel().options] == [None, toy.b, toy.d]
+    s.select(toy.a)  # the selected cluster stays listed, though filtered out
+    assert [option_id(o) for o in s.panel().options] == [None, toy.a, toy.b, toy.d]
+    assert not s.set_filter(status="bogus") and view.last[0] == "Filter not changed"
+    assert s.cluster_filter == ClusterFilter(min_points=7)
+    # no toy cluster has a measured diameter: a diameter limit lists none of them
+    s.select(None)
+    assert s.set_filter(min_points=0, min_diameter_cm=10)
+    assert s.panel().options == [NO_SELECTION]
+    with pytest.raises(ValueError, match=r"zero \(no limit\) or positive"):
+        ClusterFilter(max_diameter_cm=-1)

@@ -9,7 +9,7 @@ proposed depends on the clustering's trunk checks, which keep improving.)
 
 The test signs in, follows the dashboard's Review link, waits for viser's GUI and a drawn scene
 (Chromium renders WebGL in software here), accepts one cluster with the keyboard (n, a), deletes one
-with the GUI button after picking it in the dropdown, draws a tree with "Draw box", the Box inputs and
+with the GUI button after picking it in the dropdown, draws a tree with "Draw box", the Box inputs (metres) and
 "Add tree from box", and checks each change in the REST API, and that the canvas is not blank.
 """
 
@@ -242,11 +242,6 @@ def test_review_in_the_browser(
         lambda: clusters(page, sid)[first]["status"] == "accepted", f"cluster {first} accepted"
     )
 
-    # Keys typed into an input are text, not shortcuts: "d" in Box x deletes nothing.
-    labelled(page, "Box x").press("d")
-    page.wait_for_timeout(1500)
-    assert clusters(page, sid)[first]["status"] == "accepted"
-
     # The Delete button, on a cluster picked in the dropdown.
     victim = next(i for i in proposed if i != first)
     labelled(page, "Cluster").click()
@@ -260,7 +255,11 @@ def test_review_in_the_browser(
     # Draw a missed tree: Draw box, type the box, Add tree from box.
     box = SCATTER_BOX
     page.get_by_role("button", name="Draw box", exact=True).click()
-    labels = ("Box x", "Box y", "Box z", "Box dx", "Box dy", "Box dz")
+    labels = ("Box x (m)", "Box y (m)", "Box z (m)", "Box dx (m)", "Box dy (m)", "Box dz (m)")
+    # Keys typed into an input are text, not shortcuts: "d" in Box x deletes nothing.
+    labelled(page, "Box x (m)").press("d")
+    page.wait_for_timeout(1500)
+    assert clusters(page, sid)[first]["status"] == "accepted"
     # One field at a time, each given time to reach the server: the hub echoes the whole box back to
     # all six inputs after each change, and two changes handled at once can revert one of them.
     for _attempt in range(3):
