@@ -7,7 +7,8 @@
   shown (it stays reachable only behind viser's small "Configuration & diagnostics" icon).
 * :class:`LoadingState` is one client's "Loading the map" line and progress bar: shown first, advanced
   as the client's GUI is built, and removed once the client has drawn the map (a tiny render request:
-  viser handles a client's messages in order, so its answer comes after the map's points).
+  viser handles a client's messages in order, so its answer comes after the map's points); the
+  page's overlay (:mod:`labeler.page`) goes then too.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import threading
 import viser
 
 from app.models import ClusterStatus
+from labeler.page import READY_ID, SLOW_ID
 from labeler.state import STATUS_COLORS
 
 log = logging.getLogger(__name__)
@@ -94,12 +96,14 @@ class LoadingState:
                     "the page if the view stays empty (the browser needs WebGL)."
                 )
                 self._bar.remove()
+                self.client.gui.add_html(f'<span id="{SLOW_ID}" hidden></span>')
                 return
             except Exception as exc:  # the client left (RuntimeError): nothing to show it
                 log.info("review view: no first render from client %s: %s", self.client, exc)
                 return
             self._bar.remove()
             self._text.remove()
+            self.client.gui.add_html(f'<span id="{READY_ID}" hidden></span>')
 
         thread = threading.Thread(target=wait, name="review-first-render", daemon=True)
         thread.start()

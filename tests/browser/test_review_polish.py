@@ -2,9 +2,10 @@
 actions, units, the legend and a confirmation before "Mark review complete".
 
 From before the page's own scripts run, a watcher (an init script) records whether viser's developer
-panel (its "Dev Settings" button, shown with the websocket URL field and the scene tree) is ever
-visible, and whether the loading line ("Loading the map…") was shown. The same watcher sees the
-panel once the test opens it on purpose (viser's "Configuration & diagnostics" icon), so it can see it.
+panel (its "Dev Settings" checkbox, shown with the websocket URL field and the scene tree) is ever
+visible, and whether the loading line ("Loading the map…") was shown. The test also checks that viser
+did put that panel into the page (hidden by the app's page script), so the watcher looked for the
+right thing.
 """
 
 from __future__ import annotations
@@ -35,19 +36,27 @@ pytestmark = pytest.mark.browser
 SEQUENCE = "polish-plot"
 
 WATCH = """(() => {
-  window.__arborist = { devPanelSeen: false, loadingSeen: false, loadingGoneAt: null };
+  // What a frame would show: checked just before each paint (requestAnimationFrame), when scripts
+  // reacting to DOM changes have run. The loading line is looked for on every DOM change too.
+  window.__arborist = { devPanelSeen: false, loadingSeen: false };
+  const seen = window.__arborist;
   const visible = (node) => node.getClientRects().length > 0 && getComputedStyle(node).visibility !== "hidden";
-  const check = () => {
-    const seen = window.__arborist;
-    for (const node of document.querySelectorAll("button, span, p, div")) {
-      if (node.childElementCount > 2) continue;
-      const text = node.textContent.trim();
-      if (text === "Dev Settings" && visible(node)) seen.devPanelSeen = true;
-      if (text.startsWith("Loading the map") && visible(node)) seen.loadingSeen = true;
+  const loading = () => {
+    for (const node of document.querySelectorAll("p, span, div, strong")) {
+      if (node.childElementCount <= 2 && node.textContent.trim().startsWith("Loading the map")) {
+        seen.loadingSeen = true;
+      }
     }
   };
-  new MutationObserver(check).observe(document, { childList: true, subtree: true, characterData: true });
-  setInterval(check, 100);
+  const frame = () => {
+    for (const node of document.querySelectorAll("label")) {
+      if (node.textContent.trim() === "Dev Settings" && visible(node)) seen.devPanelSeen = true;
+    }
+    loading();
+    requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
+  new MutationObserver(loading).observe(document, { childList: true, subtree: true, characterData: true });
 })();"""
 
 
@@ -86,7 +95,9 @@ def test_loading_state_no_developer_panel_colours_units_confirmation(
     page.set_default_timeout(60_000)
     page.add_init_script(WATCH)
     login(page)
-    page.goto(f"/sequences/{sid}/review")
+    page.goto(f"/sequences/{sid}/review", wait_until="domcontentloaded")
+    overlay = "() => getComputedStyle(document.body, '::after').content"
+    assert page.evaluate(overlay) == '"Loading the review view…"'
 
     # The legend (server-wide GUI, sent ahead of the map) and then the client's own panel.
     expect(page.locator("#arborist-legend")).to_be_visible(timeout=SCENE_TIMEOUT_MS)
@@ -101,6 +112,7 @@ def test_loading_state_no_developer_panel_colours_units_confirmation(
     watched = _watch(page)
     assert watched["loadingSeen"], "no loading state was shown"
     assert not watched["devPanelSeen"], "viser's developer panel was shown"
+    wait_for(lambda: page.evaluate(overlay) == "none", "the page's loading overlay to go", 60)
 
     # Accept is green, Delete red; the progress uses the one count.
     r, g, b = _rgb(page, "Accept")
@@ -133,8 +145,8 @@ def test_loading_state_no_developer_panel_colours_units_confirmation(
         page.request.get(f"/api/sequences/{sid}/review/progress").json()["review_complete"] is False
     )
 
-    # The watcher does see viser's panel when it is opened on purpose.
+    # viser did put its developer panel (and the icon opening it) into the page: hidden, never seen.
+    assert page.locator('[data-arborist-hidden="dev-panel"]').count() >= 1
+    assert page.locator('[data-arborist-hidden="dev-panel"] label', has_text="Dev Settings").count()
     assert not _watch(page)["devPanelSeen"]
-    page.locator("button:has(svg.tabler-icon-adjustments)").first.click()
-    wait_for(lambda: _watch(page)["devPanelSeen"], "the developer panel after opening it", 20)
     assert page_errors == []

@@ -33,6 +33,7 @@ from websockets.typing import Subprotocol
 from app.api.deps import OptionalUser, connection_user
 from app.api.params import IdPath
 from app.services.errors import Conflict, DomainError, NotFound, PermissionDenied
+from labeler.page import REVIEW_PAGE_HEAD  # plain strings: loading overlay, no dev panel
 from labeler.tickets import TICKET_HEADER  # the hub's ticket header: one definition, light
 
 log = logging.getLogger(__name__)
@@ -40,7 +41,7 @@ log = logging.getLogger(__name__)
 router = APIRouter(tags=["review view"])
 
 SUBPROTOCOL_PREFIX = "viser-v"
-KEYS_SCRIPT = '<script src="/static/js/review-keys.js" defer></script>'
+KEYS_SCRIPT = REVIEW_PAGE_HEAD + '<script src="/static/js/review-keys.js" defer></script>'
 UPSTREAM_TIMEOUT_S = 30.0
 
 CLOSE_NOT_AUTHENTICATED = 4401
