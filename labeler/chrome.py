@@ -17,8 +17,11 @@ import logging
 import threading
 
 import viser
+from sqlalchemy.engine import Engine
 
-from app.models import ClusterStatus
+from app.db.engine import session_scope
+from app.models import ClusterStatus, Role, TaskStatus
+from app.services import review_tasks
 from labeler.page import READY_ID, SLOW_ID
 from labeler.state import STATUS_COLORS
 
@@ -108,3 +111,23 @@ class LoadingState:
         thread = threading.Thread(target=wait, name="review-first-render", daemon=True)
         thread.start()
         return thread
+
+
+def my_tasks_text(engine: Engine, *, user_id: int, role: Role, sequence_id: int) -> str:
+    """The user's open review tasks of this sequence in one markdown line ("" when none)."""
+    with session_scope(engine) as session:
+        tasks = review_tasks.list_tasks(
+            session, actor_id=user_id, actor_role=Role.annotator, status=TaskStatus.open
+        )
+        shown = [
+            review_tasks.task_public(session, task=t) for t in tasks if t.sequence_id == sequence_id
+        ]
+    if Role(role).at_least(Role.lead) and not shown:
+        return ""
+    parts = []
+    for t in shown:
+        due = f", due {t.due_date}" + (" (overdue)" if t.overdue else "") if t.due_date else ""
+        scope = "" if t.scope == "sequence" else f" ({t.scope})"
+        again = f", review {t.round}" if t.round > 1 else ""
+        parts.append(f"task {t.id}{scope}{again}{due}: {t.progress.text}")
+    return "**Your task:** " + "; ".join(parts) if parts else ""

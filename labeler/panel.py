@@ -22,7 +22,7 @@ import numpy.typing as npt
 import viser
 
 from app.models import Role
-from labeler.chrome import LoadingState
+from labeler.chrome import LoadingState, my_tasks_text
 from labeler.cluster_filter import STATUS_CHOICES
 from labeler.drawing import RECT_NODE
 from labeler.geometry import CameraView, box_segments
@@ -103,6 +103,14 @@ class ViserClientView:
         actor = session.actor
         read_only = "" if Role(actor.role).at_least(Role.annotator) else " — read only"
         gui.add_markdown(f"**{self.title}** · {actor.username} ({actor.role}){read_only}")
+        tasks = my_tasks_text(
+            session.scene.engine,
+            user_id=actor.user_id,
+            role=actor.role,
+            sequence_id=session.scene.sequence_id,
+        )
+        if tasks:
+            gui.add_markdown(tasks)
         self._progress = gui.add_markdown("")
         self._dropdown = gui.add_dropdown("Cluster", [NO_SELECTION])
         self._dropdown.on_update(self._guard(self._on_dropdown))

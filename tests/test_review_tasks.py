@@ -281,3 +281,22 @@ def test_cli_assign_list_reopen(
     assert out.output == "task 2 reopened for review round 2: 1 of 1 cluster not reviewed\n"
     assert cli.invoke(cli_app, ["task", "reopen", "99"]).exit_code == 1
     get_settings.cache_clear()
+
+
+def test_review_view_names_the_users_open_task(
+    runtime: Runtime, session: Session, toy: ToyRun, people: dict[str, User]
+) -> None:
+    from labeler.chrome import my_tasks_text
+
+    lead, ann = people["lead"], people["ann"]
+    _assign(session, toy, lead, due_date=date(2099, 12, 24))
+    region = TaskRegion(x_min_m=0, y_min_m=0, x_max_m=3, y_max_m=3)
+    _assign(session, toy, lead, region=region)
+    text = my_tasks_text(runtime.engine, user_id=ann.id or 0, role=ANN, sequence_id=toy.sequence_id)
+    assert text == (
+        "**Your task:** task 1, due 2099-12-24: 3 of 3 clusters not reviewed; "
+        "task 2 (region): 1 of 1 cluster not reviewed"
+    )
+    bob = people["bob"]
+    assert my_tasks_text(runtime.engine, user_id=bob.id or 0, role=ANN,
+                         sequence_id=toy.sequence_id) == ""  # fmt: skip
