@@ -30,7 +30,7 @@ from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import Conflict, InvalidInput, NotFound, PermissionDenied
 from app.services.review_common import StaleWrite, cas_update, snapshot, stale_conflict
-from app.services.review_progress import task_clusters, task_counts
+from app.services.review_progress import count_review, task_clusters, task_counts
 from app.services.sequences import get_sequence
 from app.services.users import get_user, get_user_by_name
 
@@ -265,7 +265,7 @@ def task_public(
     """The task as the API and the dashboard show it: progress, reviewers, the review link."""
     sequence = get_sequence(session, sequence_id=task.sequence_id)
     clusters = task_clusters(session, task=task)
-    counts = task_counts(session, task=task)
+    counts = count_review((c.status, 1) for c in clusters)
     names: dict[int | None, str | None] = {None: None}
     by_reviewer: dict[int | None, int] = {}
     for c in clusters:
