@@ -19,12 +19,14 @@ from app import __version__
 from app.cli import (
     db_cmd,
     ingest_cmd,
+    inventory_cmd,
     jobs_cmd,
     model_cmd,
     pipeline_cmd,
     simulate_cmd,
     storage_cmd,
     task_cmd,
+    treemap_cmd,
     user_cmd,
 )
 from app.cli.common import (
@@ -48,6 +50,7 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.add_typer(storage_cmd.app, name="storage")
+app.add_typer(inventory_cmd.app, name="inventory")
 app.add_typer(task_cmd.app, name="task")
 app.command("ingest")(ingest_cmd.ingest)
 app.command("simulate")(simulate_cmd.simulate)
@@ -62,6 +65,7 @@ app.command("train")(model_cmd.train)
 app.command("detect")(model_cmd.detect)
 app.command("track")(model_cmd.track)
 app.command("evaluate")(model_cmd.evaluate)
+app.command("treemap")(treemap_cmd.treemap)
 
 
 def _version(value: bool) -> None:
