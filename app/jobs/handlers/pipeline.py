@@ -15,7 +15,8 @@ from app.services import mapping as mapping_service
 
 
 def fuse(ctx: JobContext, params: mapping_service.FuseJobParams) -> dict[str, Any]:
-    with stage(ctx) as (session, executor, progress):
+    message = "fusing the posed frames into a global map"
+    with stage(ctx, message=message) as (session, executor, progress):
         sequence = mapping_service.fuse_sequence(
             session,
             data_dir=ctx.settings.data_dir,
@@ -72,7 +73,9 @@ def seed_review(ctx: JobContext, params: clustering_service.SeedJobParams) -> di
 def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str, Any]:
     """``labels.generate``; with ``sparsify`` set, the sparse frames too, in the same pass."""
     extra: dict[str, Any] = {}
-    with stage(ctx) as (session, executor, progress):
+    what = "labels" if params.sparsify is None else "labels and sparse frames"
+    message = f"deriving per-frame {what} from the reviewed clusters"
+    with stage(ctx, message=message) as (session, executor, progress):
         if params.sparsify is None:
             label_set = labeling_service.generate_labels(
                 session, data_dir=ctx.settings.data_dir, sequence_id=params.sequence_id,
@@ -85,17 +88,20 @@ def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str
                 params=params.labels, sparsify=params.sparsify, actor_id=None,
                 executor=executor, on_progress=progress, job_id=ctx.job_id,
             )  # fmt: skip
+        review_warning = label_set.params.get("review_warning")
         return {
             "label_set_id": label_set.id,
             "boxes": label_set.box_count,
             "labeled_frames": label_set.labeled_frame_count,
-            "review_warning": label_set.params.get("review_warning"),
+            "review_warning": review_warning,
+            **({"warning": review_warning} if review_warning else {}),  # the dashboard flags it
             **extra,
         }
 
 
 def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = "sparsifying the frames to pseudo-lidar sweeps"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         total = labeling_service.sparsify_sequence(
             session,
             data_dir=ctx.settings.data_dir,
@@ -109,7 +115,8 @@ def sparsify(ctx: JobContext, params: labeling_service.SparsifyJobParams) -> dic
 
 
 def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = f"exporting the dataset {params.name}"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         dataset = export_service.export_dataset(
             session,
             data_dir=ctx.settings.data_dir,
@@ -120,16 +127,19 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
             job_id=ctx.job_id,
             export_roots=ctx.settings.allowed_export_roots,
         )
+        review_warnings = dataset.params.get("review_warnings") or []
         return {
             "dataset_id": dataset.id,
             "path": dataset.path,
             "frames": dataset.frame_count,
-            "review_warnings": dataset.params.get("review_warnings") or [],
+            "review_warnings": review_warnings,
+            **({"warning": "; ".join(review_warnings)} if review_warnings else {}),
         }
 
 
 def baseline(ctx: JobContext, params: detection_service.BaselineJobParams) -> dict[str, Any]:
-    with stage(ctx, end=0.99) as (session, executor, progress):
+    message = "running the single-frame DBSCAN baseline on every frame"
+    with stage(ctx, end=0.99, message=message) as (session, executor, progress):
         count = detection_service.run_baseline(
             session,
             data_dir=ctx.settings.data_dir,
