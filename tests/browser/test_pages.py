@@ -234,3 +234,34 @@ def test_api_docs_render_offline(page: Page, page_errors: list[str]) -> None:
     expect(page.get_by_text("List Sequence Status").first).to_be_attached()
     assert blocked == []
     assert page_errors == []
+
+
+def test_admin_manages_users_on_the_users_page(
+    page: Page, page_errors: list[str], role_users: dict[str, str]
+) -> None:
+    login(page, role_users["admin"], PASSWORD)
+    page.on("dialog", lambda dialog: dialog.accept())
+    page.goto("/users")
+    page.fill("#add-name", "pages-new")
+    page.select_option("#add-role", "viewer")
+    page.click("#add-submit")  # no password typed: one is generated and shown once
+    expect(page.locator("#add-ok")).to_have_text("Added pages-new.")
+    shown = page.locator("#password-shown code")
+    expect(shown).to_have_text(re.compile(r"^\S{16}$"))
+    first_password = shown.inner_text()
+    row = page.locator('#users-table tr[data-username="pages-new"]')
+    row.locator("[data-action=role]").select_option("annotator")
+    expect(row.locator("[data-action=role]")).to_have_value("annotator")
+    row.locator("[data-action=reset]").click()
+    expect(shown).not_to_have_text(first_password)
+    new_password = shown.inner_text()
+    row.locator("[data-action=active]").click()
+    expect(row).to_contain_text("deactivated")
+    users = {u["username"]: u for u in page.request.get("/api/users").json()["data"]}
+    assert users["pages-new"]["role"] == "annotator"
+    assert users["pages-new"]["is_active"] is False
+    refused = page.request.post(
+        "/api/auth/login", data={"username": "pages-new", "password": new_password}
+    )
+    assert refused.status == 401  # deactivated
+    assert page_errors == []
