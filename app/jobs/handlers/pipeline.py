@@ -88,11 +88,13 @@ def labels(ctx: JobContext, params: labeling_service.LabelJobParams) -> dict[str
                 params=params.labels, sparsify=params.sparsify, actor_id=None,
                 executor=executor, on_progress=progress, job_id=ctx.job_id,
             )  # fmt: skip
+        review_warning = label_set.params.get("review_warning")
         return {
             "label_set_id": label_set.id,
             "boxes": label_set.box_count,
             "labeled_frames": label_set.labeled_frame_count,
-            "review_warning": label_set.params.get("review_warning"),
+            "review_warning": review_warning,
+            **({"warning": review_warning} if review_warning else {}),  # the dashboard flags it
             **extra,
         }
 
@@ -125,11 +127,13 @@ def export(ctx: JobContext, params: export_service.ExportParams) -> dict[str, An
             job_id=ctx.job_id,
             export_roots=ctx.settings.allowed_export_roots,
         )
+        review_warnings = dataset.params.get("review_warnings") or []
         return {
             "dataset_id": dataset.id,
             "path": dataset.path,
             "frames": dataset.frame_count,
-            "review_warnings": dataset.params.get("review_warnings") or [],
+            "review_warnings": review_warnings,
+            **({"warning": "; ".join(review_warnings)} if review_warnings else {}),
         }
 
 
