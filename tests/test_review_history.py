@@ -206,6 +206,9 @@ def test_progress_and_review_complete(
     undone = review.set_review_complete(session, sequence_id=toy.sequence_id, complete=False,
                                         actor_id=ann.id, actor_role=ANN)  # fmt: skip
     assert not undone.review_complete
+    undone.frame_count = 2  # the toy has no frames; labels would refuse it for that first
+    session.add(undone)
+    session.commit()
     with pytest.raises(
         InvalidInput, match="review of 'toy' is incomplete: 1 of 3 clusters not reviewed; refused"
     ):
