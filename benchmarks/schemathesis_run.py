@@ -63,11 +63,14 @@ def _cli(env: dict[str, str], *args: str, stdin: str | None = None) -> str:
     return done.stdout
 
 
-def _wait_healthy(base: str, server: subprocess.Popen[bytes], timeout_s: float = 120) -> None:
+def _wait_healthy(
+    base: str, server: subprocess.Popen[bytes], log_path: Path, timeout_s: float = 120
+) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if server.poll() is not None:
-            raise SystemExit(f"arborist serve exited with {server.returncode}")
+            tail = log_path.read_text(errors="replace")[-3000:]
+            raise SystemExit(f"arborist serve exited with {server.returncode}:\n{tail}")
         try:
             with urllib.request.urlopen(f"{base}/api/health", timeout=2) as response:
                 if response.status == 200:
@@ -161,7 +164,7 @@ def main() -> None:
                 stdout=server_log,
                 stderr=subprocess.STDOUT,
             )
-        _wait_healthy(base, server)
+        _wait_healthy(base, server, log_path)
         token = _login(base)
         events = scratch / "events.ndjson"
         command = [
