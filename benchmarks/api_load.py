@@ -142,7 +142,7 @@ class Server:
         self.log_path = log_path
 
     def wait_ready(self) -> None:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # a loaded 2-core machine takes a while to import
         while True:
             try:
                 if httpx.get(f"{self.base}/api/health", timeout=2).status_code == 200:

@@ -2,8 +2,8 @@
 
 Set-up (not timed): a synthetic 40 m plot map of exactly ``--points`` points (seeded: a sloped,
 noisy ground of 55 % of the points and ``--trees`` trees, each a noisy vertical trunk cylinder and an
-ellipsoidal crown shell), written as the ``map.ply`` of a tiny simulated sequence folder (two
-64 x 36 frames, only so that it ingests), then ``arborist ingest``, ``fuse --provided`` and
+ellipsoidal crown shell), written as the ``map.ply`` of a tiny simulated sequence folder (four
+160 x 90 frames, so that it ingests and the baseline has trunks to detect), then ``arborist ingest``, ``fuse --provided`` and
 ``cluster`` (the paper's defaults) into a fresh data dir; ``arborist serve`` on a free port with one
 annotator; Debian's headless Chromium (software WebGL: SwiftShader) signed in through the API.
 
@@ -22,13 +22,27 @@ goes through the app's authenticated proxy):
 * ``page_loaded_s``: until the page's ``load`` event (wall clock; viser's 0.8 MB self-contained
   client).
 
+* ``detections_shown_s``: with a model's detections layer. The sequence holds a stored detection
+  run of the DBSCAN baseline (parameters scaled to the tiny frames: ``eps_m`` 0.3, ``min_samples``
+  3, ``min_cluster_points`` 10; ``detections`` is its count), so the view opens with the run loaded;
+  as soon as the points show, the benchmark ticks "Show detections" and this is when the view's
+  status line says "Showing N detections" (page clock, from the navigation start): what a
+  reviewer waits for to see the map and the model's detections.
+
 The first open (``cold``) includes the hub starting the sequence's viser server: reading the map and
 labels, the level-of-detail subset (``viewer_lod_points``, default 300,000) and sending it; a second
 open (``warm``) reuses that server. Both are measured; ``first_points_s`` is the cold one.
 
+``--demo`` measures the demo's own sequence instead: the plot ``arborist demo`` simulates, ingests,
+fuses and clusters (``app.cli.demo.prepare_plot``, several minutes on 2 cores), with the baseline's
+detection run (paper defaults but ``min_cluster_points`` 500: the demo's 640 x 360 frames).
+``--data-dir DIR`` starts from a copy of a data dir that a ``--keep`` run prepared (its
+``data/``), skipping the preparation; the sequence is the one of the same name.
+
 Usage (from the repository root)::
 
-    .venv/bin/python -m benchmarks.viewer [--points 2000000] [--trees 40] [--keep]
+    .venv/bin/python -m benchmarks.viewer [--points 2000000] [--trees 40] [--demo]
+        [--data-dir DIR] [--keep]
 """
 
 from __future__ import annotations
@@ -38,6 +52,8 @@ import contextlib
 import io
 import json
 import os
+import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -49,6 +65,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from app.cli.demo import DEMO_SEQUENCE
 from app.settings import Settings
 from benchmarks import (
     REPO_ROOT,
@@ -66,6 +83,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run"
 USER, PASSWORD = "bench", "bench-password-123"
 VIEWPORT: Any = {"width": 1280, "height": 900}
 PLOT_M = 40.0
+TARGET_S = 10.0
 #: Cluster status colours of the review view (labeler/state.py STATUS_COLORS).
 STATUS_RGB = np.array([(255, 170, 0), (40, 200, 80), (220, 40, 40), (70, 140, 255)], dtype=np.int16)
 HIDE_DOM = "body * { visibility: hidden !important; } canvas { visibility: visible !important; }"
@@ -186,8 +204,9 @@ def cli(data_dir: Path, *args: str, stdin: str | None = None) -> str:
 def prepare(work: Path, n_points: int, n_trees: int, seed: int) -> tuple[Path, int, str]:
     """Data dir, sequence id and the cluster run's summary line."""
     folder, data_dir = work / "plot", work / "data"
-    cli(data_dir, "simulate", str(folder), "--seed", str(seed), "--frames", "16", "--stride", "8",
-        "--width", "64", "--height", "36", "--no-drift", "--workers", "1")  # fmt: skip
+    # Four 160 x 90 frames of a walk whose trunks the scaled baseline finds (as the browser test's).
+    cli(data_dir, "simulate", str(folder), "--seed", "4", "--frames", "12", "--stride", "3",
+        "--width", "160", "--height", "90", "--no-drift", "--workers", "1")  # fmt: skip
     started = time.perf_counter()
     points, colors = synthetic_map(n_points, n_trees, seed)
     write_ply(folder / "map.ply", points, colors)
@@ -196,9 +215,100 @@ def prepare(work: Path, n_points: int, n_trees: int, seed: int) -> tuple[Path, i
     sequence_id = int(out.split("(id ", 1)[1].split(")", 1)[0])
     cli(data_dir, "fuse", "viewer-bench", "--provided")
     summary = cli(data_dir, "cluster", "viewer-bench").strip().splitlines()[-1]
+    detect(data_dir, "viewer-bench", SMALL_BASELINE)
+    add_user(data_dir)
+    return data_dir, sequence_id, summary
+
+
+#: Baseline parameters for the tiny 160 x 90 frames of the synthetic map's sequence.
+SMALL_BASELINE = {"min_cluster_points": 10, "min_samples": 3, "eps_m": 0.3}
+#: ... and for the demo's 640 x 360 frames.
+DEMO_BASELINE = {"min_cluster_points": 500}
+DETECT = """
+import json, sys
+from app.db.engine import session_scope
+from app.runtime import Runtime
+from app.services import detection, sequences
+from app.settings import get_settings
+runtime = Runtime.open(get_settings())
+with session_scope(runtime.engine) as session:
+    seq = sequences.get_sequence_by_name(session, name=sys.argv[1])
+    count = detection.run_baseline(
+        session, data_dir=runtime.settings.data_dir, sequence_id=seq.id or 0,
+        params=detection.BaselineParams(**json.loads(sys.argv[2])), actor_id=None)
+print(count)
+runtime.close()
+"""
+
+
+def detect(data_dir: Path, sequence: str, params: dict[str, Any]) -> int:
+    """Store a detection run of the DBSCAN baseline on ``sequence``; its detection count."""
+    started = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-c", DETECT, sequence, json.dumps(params)],
+        cwd=REPO_ROOT, env=_env(data_dir), capture_output=True, text=True, timeout=1800,
+        check=False,
+    )  # fmt: skip
+    if done.returncode != 0:
+        raise SystemExit(f"baseline detection failed:\n{done.stdout}\n{done.stderr}")
+    count = int(done.stdout.split()[-1])
+    log(f"baseline detection run: {count} detections in {time.perf_counter() - started:.1f} s")
+    return count
+
+
+def add_user(data_dir: Path) -> None:
     cli(data_dir, "user", "add", USER, "--role", "annotator", "--password-stdin",
         stdin=f"{PASSWORD}\n")  # fmt: skip
-    return data_dir, sequence_id, summary
+
+
+PREPARE_DEMO = """
+from app.cli.demo import prepare_plot
+from app.runtime import Runtime
+from app.settings import get_settings
+runtime = Runtime.open(get_settings())
+prepare_plot(runtime, print)
+runtime.close()
+"""
+
+
+def prepare_demo(work: Path) -> tuple[Path, str]:
+    """Data dir holding the demo's plot (as ``arborist demo`` prepares it) and its summary."""
+    data_dir = work / "data"
+    started = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-c", PREPARE_DEMO], cwd=REPO_ROOT, env=_env(data_dir),
+        capture_output=True, text=True, timeout=3600, check=False,
+    )  # fmt: skip
+    if done.returncode != 0:
+        raise SystemExit(f"demo preparation failed:\n{done.stdout}\n{done.stderr}")
+    summary = done.stdout.strip().splitlines()[-1]
+    log(f"demo plot: {time.perf_counter() - started:.1f} s  {summary}")
+    detect(data_dir, DEMO_SEQUENCE, DEMO_BASELINE)
+    add_user(data_dir)
+    return data_dir, summary
+
+
+def sequence_info(data_dir: Path, name: str) -> tuple[int, int]:
+    """The id of sequence ``name`` and the detection count of its latest detection run."""
+    script = (
+        "import sys\n"
+        "from app.db.engine import session_scope\n"
+        "from app.runtime import Runtime\n"
+        "from app.services import detection, sequences\n"
+        "from app.settings import get_settings\n"
+        "runtime = Runtime.open(get_settings())\n"
+        "with session_scope(runtime.engine) as session:\n"
+        "    seq = sequences.get_sequence_by_name(session, name=sys.argv[1])\n"
+        "    runs = detection.list_detection_runs(session, sequence_id=seq.id or 0)\n"
+        "    print(seq.id, runs[-1].detection_count if runs else -1)\n"
+        "runtime.close()\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script, name], cwd=REPO_ROOT, env=_env(data_dir),
+        capture_output=True, text=True, timeout=300, check=True,
+    )  # fmt: skip
+    sequence_id, count = done.stdout.split()[-2:]
+    return int(sequence_id), int(count)
 
 
 def _free_port() -> int:
@@ -267,6 +377,11 @@ def open_review(
         "window.__bench && window.__bench.frameMs !== null", timeout=timeout_s * 1000, polling=50
     )
     bench = page.evaluate("window.__bench")  # page clock: milliseconds since navigation start
+    page.get_by_text("Show detections", exact=True).click(timeout=timeout_s * 1000)
+    page.get_by_text(re.compile(r"^Showing \d+ detections")).first.wait_for(
+        timeout=timeout_s * 1000
+    )
+    detections_ms = page.evaluate("performance.now()")
     pixels = 0
     deadline = time.perf_counter() + 30
     while pixels < min_pixels:  # the drawn points are on screen (what the user sees)
@@ -279,6 +394,7 @@ def open_review(
 
     return {
         "first_points_s": to_s(bench["frameMs"]),
+        "detections_shown_s": to_s(detections_ms),
         "first_cloud_message_s": to_s(bench["cloudMs"]),
         "first_points_draw_s": to_s(bench["drawMs"]),
         "points_drawn": bench["drawCount"],
@@ -296,6 +412,9 @@ def main() -> None:
     parser.add_argument("--tolerance", type=int, default=40)
     parser.add_argument("--timeout-s", type=float, default=300.0)
     parser.add_argument("--keep", action="store_true", help="keep the scratch folder")
+    parser.add_argument("--demo", action="store_true", help="the demo's sequence instead")
+    parser.add_argument("--data-dir", type=Path, default=None,
+                        help="start from a copy of this prepared data dir (a --keep run's data/)")  # fmt: skip
     args = parser.parse_args()
     exit_cleanly_on_sigterm()
     if not Path(CHROMIUM).exists():
@@ -305,7 +424,17 @@ def main() -> None:
     info = machine_info()
     work = scratch_dir("viewer")
     try:
-        data_dir, sequence_id, summary = prepare(work, args.points, args.trees, args.seed)
+        name = DEMO_SEQUENCE if args.demo else "viewer-bench"
+        if args.data_dir is not None:
+            data_dir, summary = work / "data", f"prepared data dir {args.data_dir}"
+            shutil.copytree(args.data_dir, data_dir)
+        elif args.demo:
+            data_dir, summary = prepare_demo(work)
+        else:
+            data_dir, _, summary = prepare(work, args.points, args.trees, args.seed)
+        sequence_id, detections = sequence_info(data_dir, name)
+        if detections <= 0:
+            raise SystemExit(f"sequence {name!r} has no detection run with detections to show")
         url = f"/sequences/{sequence_id}/review"
         with serve(data_dir, work / "server.log") as base, sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -330,16 +459,25 @@ def main() -> None:
             finally:
                 browser.close()
         result: dict[str, Any] = {
+            "benchmark": "viewer",
             **info,
+            "sequence": name,
             "cluster_run": summary,
+            "detections": detections,
             "lod_points": Settings.model_fields["viewer_lod_points"].default,
             "webgl": "software (SwiftShader, headless Chromium --disable-gpu)",
             "viewport": f"{VIEWPORT['width']}x{VIEWPORT['height']}",
             "cold": runs["cold"],
             "warm": runs["warm"],
             "loadavg_1m_end": round(os.getloadavg()[0], 2),
-            "points": args.points,
+            "points": None if args.demo else args.points,
+            "target_s": TARGET_S,
+            "meets_target": bool(
+                runs["cold"]["first_points_s"] < TARGET_S
+                and runs["cold"]["detections_shown_s"] < TARGET_S
+            ),
             "first_points_s": runs["cold"]["first_points_s"],
+            "detections_shown_s": runs["cold"]["detections_shown_s"],
         }
         emit(result)
     finally:

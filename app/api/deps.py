@@ -18,7 +18,9 @@ from app.services.errors import AuthenticationRequired, PermissionDenied
 SESSION_COOKIE = "arborist_session"
 
 
-def get_runtime(request: Request) -> Runtime:
+# Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency on a worker
+# thread, a hop that costs more than the dependency itself.
+async def get_runtime(request: Request) -> Runtime:
     runtime: Runtime = request.app.state.runtime
     return runtime
 
@@ -54,7 +56,7 @@ CurrentUser = Annotated[User, Depends(get_current_user)]
 
 
 def require_role(role: Role) -> Callable[[User], User]:
-    def check(user: CurrentUser) -> User:
+    async def check(user: CurrentUser) -> User:
         if not Role(user.role).at_least(role):
             raise PermissionDenied(f"this action needs the {role} role (you are {user.role})")
         return user

@@ -94,6 +94,13 @@ def serve(
     worker: Annotated[
         bool, typer.Option("--worker/--no-worker", help="Run a job worker in the server process.")
     ] = True,
+    access_log: Annotated[
+        bool,
+        typer.Option(
+            "--access-log/--no-access-log",
+            help="Log every HTTP request (off by default: it costs a tenth of a request's time).",
+        ),
+    ] = False,
 ) -> None:
     """Run the web server (dashboard and API), with an in-process job worker by default."""
     import uvicorn
@@ -109,7 +116,9 @@ def serve(
     typer.echo(
         f"Arborist {__version__} on http://{bind_host}:{bind_port}/  (data: {settings.data_dir})"
     )
-    uvicorn.run(application, host=bind_host, port=bind_port, log_level="info")
+    uvicorn.run(
+        application, host=bind_host, port=bind_port, log_level="info", access_log=access_log
+    )
 
 
 @app.command("worker")

@@ -26,11 +26,15 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
     """Create an engine for ``url``.
 
     For SQLite the parent directory is created, and every connection gets ``foreign_keys=ON``,
-    ``journal_mode=WAL`` and a 30 s busy timeout so that several worker processes can share one file.
+    ``journal_mode=WAL`` and a 30 s busy timeout so that several worker processes can share one file;
+    other databases get ``pool_pre_ping`` (a dropped server connection is replaced, not reported).
     """
     parsed = make_url(url)
-    kwargs: dict[str, Any] = {"echo": echo, "pool_pre_ping": True}
-    if parsed.get_backend_name() == "sqlite":
+    sqlite = parsed.get_backend_name() == "sqlite"
+    # A SQLite connection is a local file handle that cannot drop: no ping before every checkout
+    # (one extra statement per request); a server database keeps it.
+    kwargs: dict[str, Any] = {"echo": echo, "pool_pre_ping": not sqlite}
+    if sqlite:
         kwargs["connect_args"] = {
             "check_same_thread": False,
             "timeout": SQLITE_BUSY_TIMEOUT_MS / 1000,

@@ -69,15 +69,16 @@ def resolve_token(session: Session, *, token: str, secret_key: str) -> User:
     """The active user owning a valid, unexpired, unrevoked token; else AuthenticationRequired."""
     if not token or len(token) > 256:
         raise AuthenticationRequired("not authenticated")
+    # One query per request (the session row and its user together).
     row = session.exec(
-        select(AuthSession).where(
-            AuthSession.token_hash == token_hash(token, secret_key=secret_key)
-        )
+        select(User, AuthSession.revoked_at, AuthSession.expires_at)
+        .join(AuthSession, col(AuthSession.user_id) == col(User.id))
+        .where(AuthSession.token_hash == token_hash(token, secret_key=secret_key))
     ).first()
-    if row is None or row.revoked_at is not None or row.expires_at <= utcnow():
+    if row is None:
         raise AuthenticationRequired("session expired or invalid; log in again")
-    user = session.get(User, row.user_id)
-    if user is None or not user.is_active:
+    user, revoked_at, expires_at = row
+    if revoked_at is not None or expires_at <= utcnow() or not user.is_active:
         raise AuthenticationRequired("session expired or invalid; log in again")
     return user
 
