@@ -116,9 +116,12 @@ def serve(
     typer.echo(
         f"Arborist {__version__} on http://{bind_host}:{bind_port}/  (data: {settings.data_dir})"
     )
+    # Idle keep-alive connections are kept 30 s (uvicorn's default 5 s races with clients that reuse
+    # a connection after a pause: "server disconnected without sending a response").
     uvicorn.run(
-        application, host=bind_host, port=bind_port, log_level="info", access_log=access_log
-    )
+        application, host=bind_host, port=bind_port, log_level="info", access_log=access_log,
+        timeout_keep_alive=30,
+    )  # fmt: skip
 
 
 @app.command("worker")
