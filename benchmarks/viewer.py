@@ -329,7 +329,7 @@ def serve(data_dir: Path, log_path: Path) -> Any:
         )  # fmt: skip
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # a loaded 2-core machine takes a while to import
         while True:
             with (
                 contextlib.suppress(OSError),

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -55,7 +55,7 @@ def get_current_user(request: Request, session: SessionDep, runtime: RuntimeDep)
 CurrentUser = Annotated[User, Depends(get_current_user)]
 
 
-def require_role(role: Role) -> Callable[[User], User]:
+def require_role(role: Role) -> Callable[[User], Awaitable[User]]:
     async def check(user: CurrentUser) -> User:
         if not Role(user.role).at_least(role):
             raise PermissionDenied(f"this action needs the {role} role (you are {user.role})")
