@@ -424,7 +424,7 @@ def main() -> None:
     info = machine_info()
     work = scratch_dir("viewer")
     try:
-        name = DEMO_SEQUENCE if args.demo else "viewer-bench"
+        sequence_name = DEMO_SEQUENCE if args.demo else "viewer-bench"
         if args.data_dir is not None:
             data_dir, summary = work / "data", f"prepared data dir {args.data_dir}"
             shutil.copytree(args.data_dir, data_dir)
@@ -432,9 +432,11 @@ def main() -> None:
             data_dir, summary = prepare_demo(work)
         else:
             data_dir, _, summary = prepare(work, args.points, args.trees, args.seed)
-        sequence_id, detections = sequence_info(data_dir, name)
+        sequence_id, detections = sequence_info(data_dir, sequence_name)
         if detections <= 0:
-            raise SystemExit(f"sequence {name!r} has no detection run with detections to show")
+            raise SystemExit(
+                f"sequence {sequence_name!r} has no detection run with detections to show"
+            )
         url = f"/sequences/{sequence_id}/review"
         with serve(data_dir, work / "server.log") as base, sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -461,7 +463,7 @@ def main() -> None:
         result: dict[str, Any] = {
             "benchmark": "viewer",
             **info,
-            "sequence": name,
+            "sequence": sequence_name,
             "cluster_run": summary,
             "detections": detections,
             "lod_points": Settings.model_fields["viewer_lod_points"].default,
