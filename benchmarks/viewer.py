@@ -37,7 +37,9 @@ open (``warm``) reuses that server. Both are measured; ``first_points_s`` is the
 fuses and clusters (``app.cli.demo.prepare_plot``, several minutes on 2 cores), with the baseline's
 detection run (paper defaults but ``min_cluster_points`` 500: the demo's 640 x 360 frames).
 ``--data-dir DIR`` starts from a copy of a data dir that a ``--keep`` run prepared (its
-``data/``), skipping the preparation; the sequence is the one of the same name.
+``data/``), or, with ``--demo``, one that ``make demo`` prepared (``./arborist-data``), skipping the
+preparation; the sequence is the one of the same name; the baseline's detection run and the
+benchmark's user are added to the copy when missing.
 
 Usage (from the repository root)::
 
@@ -261,6 +263,10 @@ def add_user(data_dir: Path) -> None:
         stdin=f"{PASSWORD}\n")  # fmt: skip
 
 
+def has_user(data_dir: Path) -> bool:
+    return f" {USER} " in f" {cli(data_dir, 'user', 'list')} "
+
+
 PREPARE_DEMO = """
 from app.cli.demo import prepare_plot
 from app.runtime import Runtime
@@ -433,6 +439,11 @@ def main() -> None:
         else:
             data_dir, _, summary = prepare(work, args.points, args.trees, args.seed)
         sequence_id, detections = sequence_info(data_dir, sequence_name)
+        if args.data_dir is not None and detections < 0:  # e.g. the data dir of `make demo`
+            detect(data_dir, sequence_name, DEMO_BASELINE if args.demo else SMALL_BASELINE)
+            sequence_id, detections = sequence_info(data_dir, sequence_name)
+        if args.data_dir is not None and not has_user(data_dir):
+            add_user(data_dir)
         if detections <= 0:
             raise SystemExit(
                 f"sequence {sequence_name!r} has no detection run with detections to show"
