@@ -27,7 +27,8 @@ detectors); ``network_ms_per_frame`` the same from the sparse frame. The baselin
 ``min_cluster_points`` (2,000 at 1280 x 720, the paper's) scales with the pixel count.
 
 Tracking (issue 13): each detector's detections are tracked over the walk with the recording's
-poses (``poses.txt``, as the product would) by :func:`pipeline.tracking.track_sequence`, the
+poses (``poses.txt``, as the product would) by :func:`pipeline.tracking.track_sequence` (tracks
+deleted after the paper's 100 camera frames unseen: ``100 / stride`` kept frames), the
 measurement noise ``R`` from the model's validation errors (its checkpoint's
 ``measurement_sd_m``; the tracker's default for the baseline); the tracks alive after each frame
 are scored per frame like a detector (``tracker (NAME)``) and the tree map against the world's
@@ -64,6 +65,7 @@ import statistics
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -266,16 +268,24 @@ def track_all(
     eval_folder: Path,
     found: dict[str, list[tuple[TreeDetection, ...]]],
     detectors: dict[str, Detector],
+    stride: int,
 ) -> tuple[dict[str, TrackingResult], dict[str, list[float]]]:
     """Each detector's detections tracked over the walk with the recording's poses; per tracker
-    the measurement noise it used (the model's validation errors where recorded)."""
+    the measurement noise it used (the model's validation errors where recorded).
+
+    The paper deletes a track after 100 camera frames (1.67 s at 60 Hz) without a detection; the
+    walk keeps every ``stride``-th frame, so ``max_age_frames`` is ``100 / stride`` kept frames
+    (the same time)."""
+    max_age = max(1, round(TrackerConfig().max_age_frames / stride))
     _, poses = read_poses(eval_folder / "poses.txt")
     c = read_sequence_folder(eval_folder).calibration
     fov = FieldOfView.from_intrinsics(c.fx_px, c.image_width_px, RangeBinConfig().eval_range_m)
     results, noise = {}, {}
     for name, per_frame in found.items():
         measured = getattr(detectors[name], "measurement_sd_m", None)
-        config = TrackerConfig() if measured is None else TrackerConfig(measurement_sd_m=measured)
+        config = TrackerConfig(max_age_frames=max_age)
+        if measured is not None:
+            config = replace(config, measurement_sd_m=measured)
         results[f"tracker ({name})"] = track_sequence(dict(enumerate(per_frame)), poses, config,
                                                       fov=fov)  # fmt: skip
         noise[f"tracker ({name})"] = [round(v, 4) for v in config.measurement_sd_m]
@@ -452,7 +462,7 @@ def main() -> None:
             rows.append(row)
 
         log("tracking each detector's detections over the walk")
-        tracking, noise = track_all(eval_folder, found, detectors)
+        tracking, noise = track_all(eval_folder, found, detectors, args.stride)
         _, poses = read_poses(eval_folder / "poses.txt")
         report = build_report(
             truth={i: truth_of[i] for i in range(len(folder))},
