@@ -99,6 +99,8 @@ from pipeline.tracking import FieldOfView, TrackerConfig, TrackingResult, track_
 #: copy of the repository on PYTHONPATH runs its own code).
 ARBORIST = [sys.executable, "-c", "import sys; from app.cli.main import main; sys.exit(main())"]
 BINS = range(1, 10)  # [1, 2) ... [9, 10) m
+#: Name of the training export in the benchmark's data directory (``data/exports/export``).
+EXPORT_NAME = "export"
 
 
 def cli(data_dir: Path, *args: str) -> None:
@@ -138,9 +140,16 @@ def build_export(work: Path, data_dir: Path, args: argparse.Namespace) -> Path:
                      ["labels", "--sparsify"]):  # fmt: skip
             cli(data_dir, step[0], name, *step[1:])
         names.append(name)
-    out = work / "export"
-    cli(data_dir, "export", *names, "--out", str(out), "--val", names[-1])
-    return out
+    cli(data_dir, "export", *names, "--out", EXPORT_NAME, "--val", names[-1])
+    return prepared_export(work)
+
+
+def prepared_export(work: Path) -> Path:
+    """The export a setup in ``work`` wrote (``data/exports/export``; ``export`` of older runs)."""
+    for path in (work / "data" / "exports" / EXPORT_NAME, work / EXPORT_NAME):
+        if path.is_dir():
+            return path
+    raise FileNotFoundError(f"no prepared export in {work} (data/exports/{EXPORT_NAME})")
 
 
 def train_model(
@@ -419,7 +428,7 @@ def main() -> None:
             prepare(work, args)
             prep_minutes = (time.perf_counter() - t_start) / 60
             log(f"setup took {prep_minutes:.1f} min")
-        export = args.export or work / "export"
+        export = args.export or prepared_export(work)
         trained: list[tuple[str, Path, float, str, int]] = []
         kinds = ["bev"] + (["pointrcnn"] if args.pointrcnn_minutes > 0 else [])
         for kind in kinds:

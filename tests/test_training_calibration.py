@@ -107,3 +107,30 @@ def test_train_config_checks_num_threads() -> None:
     assert TrainConfig.from_dict(TrainConfig().as_dict()).num_threads is None
     with pytest.raises(ValueError, match="num_threads"):
         TrainConfig(num_threads=0)
+
+
+def test_range_bias_is_fitted_along_the_ray_and_removed() -> None:
+    from pipeline.detectors.training.metrics import fit_range_bias, remove_range_bias
+
+    k = -0.005  # detections 0.005 r^2 nearer the camera than the trees (0.32 m at 8 m)
+    frames, found = [], []
+    for i in range(MIN_PAIRS_FOR_SD):
+        x, y = 2.0 + 0.6 * i, 0.5 * (-1) ** i
+        r = math.hypot(x, y)
+        frames.append(frame([(x, y, 0.3)]))
+        scale = (r + k * r * r) / r
+        found.append((det(x * scale, y * scale, 0.3, 1.0),))
+    fitted = fit_range_bias(frames, found)
+    # Fitted against the detection's own range (what a loaded model knows): slightly larger.
+    assert fitted is not None and fitted == pytest.approx(k, rel=0.1)
+    moved = [remove_range_bias(f, fitted) for f in found]
+    for f, m in zip(frames, moved, strict=True):
+        t = f.trees[0]
+        assert math.hypot(m[0].x_m - t.x_m, m[0].y_m - t.y_m) < 0.02
+    assert fit_range_bias(frames[:3], found[:3]) is None
+
+
+def test_epoch_metrics_round_trip_the_range_bias() -> None:
+    m = EpochMetrics(1, 2.0, 2.0, 0.001, {"total": 1.0}, {"total": 1.5}, (), True,
+                     None, None, -0.004)  # fmt: skip
+    assert EpochMetrics.from_dict(m.as_dict()).range_bias_per_m == -0.004

@@ -85,7 +85,9 @@ class TrainedDetector:
     ``measurement_sd_m`` is the checkpoint's validation error (sd of x, y, diameter, metres), the
     tracker's default measurement noise for this model, or None when it was not recorded.
     ``score_threshold``: detections scoring below it are dropped (the threshold calibrated on the
-    validation frames in training; None keeps every decoded detection).
+    validation frames in training; None keeps every decoded detection). ``range_bias_per_m``:
+    each kept detection is moved along its viewing ray by ``-k r**2`` (the bias fitted on the
+    validation frames, :func:`pipeline.detectors.training.metrics.fit_range_bias`; None: not moved).
     """
 
     name: str
@@ -97,6 +99,7 @@ class TrainedDetector:
     intrinsics: tuple[float, float, float, float]
     measurement_sd_m: tuple[float, float, float] | None = None
     score_threshold: float | None = None
+    range_bias_per_m: float | None = None
 
     def sparse_input(
         self, points: npt.ArrayLike, colors: npt.ArrayLike | None = None
@@ -123,9 +126,13 @@ class TrainedDetector:
         """Trees in one frame, by decreasing score (``colors`` only for a dense frame)."""
         sparse = self.sparse_input(points, colors)
         found = self.family.detect(self.model, sparse, self.config, self.stats)
-        if self.score_threshold is None:
-            return found
-        return tuple(d for d in found if d.score >= self.score_threshold)
+        if self.score_threshold is not None:
+            found = tuple(d for d in found if d.score >= self.score_threshold)
+        if self.range_bias_per_m is not None:
+            from pipeline.detectors.training.metrics import remove_range_bias
+
+            found = remove_range_bias(found, self.range_bias_per_m)
+        return found
 
 
 def load_detector(
@@ -171,10 +178,10 @@ def load_detector(
                             preparation.cy_px)  # fmt: skip
     sd = data.get("measurement_sd_m")
     measured = None if sd is None else (float(sd[0]), float(sd[1]), float(sd[2]))
-    threshold = data.get("score_threshold")
+    threshold, bias = data.get("score_threshold"), data.get("range_bias_per_m")
     return TrainedDetector(
         family.kind, family, model, config, stats, preparation, camera, measured,
-        None if threshold is None else float(threshold),
+        None if threshold is None else float(threshold), None if bias is None else float(bias),
     )  # fmt: skip
 
 

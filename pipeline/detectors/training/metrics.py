@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -18,8 +18,10 @@ __all__ = [
     "BinMetrics",
     "EpochMetrics",
     "calibrate_score_threshold",
+    "fit_range_bias",
     "measurement_sd",
     "range_bin_metrics",
+    "remove_range_bias",
 ]
 
 #: Score thresholds :func:`calibrate_score_threshold` tries (each at least the family's floor).
@@ -78,6 +80,10 @@ class EpochMetrics:
         The smallest score kept, calibrated on the validation frames
         (:func:`calibrate_score_threshold`); ``bins`` and ``measurement_sd_m`` are of the
         detections it keeps. None: not calibrated (every decoded detection kept).
+    range_bias_per_m : float or None, default=None
+        The detections' mean error along their viewing ray per metre of range squared
+        (1/m, :func:`fit_range_bias`), removed from ``bins`` and ``measurement_sd_m``'s
+        detections and by a loaded model. None: not calibrated.
     """
 
     epoch: int
@@ -90,6 +96,7 @@ class EpochMetrics:
     best: bool
     measurement_sd_m: tuple[float, float, float] | None = None
     score_threshold: float | None = None
+    range_bias_per_m: float | None = None
 
     @property
     def val_loss(self) -> float:
@@ -104,7 +111,7 @@ class EpochMetrics:
             "bins": [b.as_dict() for b in self.bins], "best": self.best,
             "measurement_sd_m": None if self.measurement_sd_m is None
             else list(self.measurement_sd_m),
-            "score_threshold": self.score_threshold,
+            "score_threshold": self.score_threshold, "range_bias_per_m": self.range_bias_per_m,
         }  # fmt: skip
 
     @classmethod
@@ -118,6 +125,8 @@ class EpochMetrics:
             best=bool(d["best"]), measurement_sd_m=_triple(d.get("measurement_sd_m")),
             score_threshold=None if d.get("score_threshold") is None
             else float(d["score_threshold"]),
+            range_bias_per_m=None if d.get("range_bias_per_m") is None
+            else float(d["range_bias_per_m"]),
         )  # fmt: skip
 
 
@@ -252,3 +261,50 @@ def calibrate_score_threshold(
         if not math.isnan(f1) and f1 > best[1]:
             best = (t, f1)
     return best if best[1] >= 0 else (tries[0], math.nan)
+
+
+def fit_range_bias(
+    frames: Sequence[TrainingFrame],
+    detections: Sequence[Sequence[TreeDetection]],
+    *,
+    max_range_m: float = 10.0,
+    match_distance_m: float = 1.0,
+) -> float | None:
+    """The detections' error along their viewing ray as ``k * r**2`` (least squares over the
+    pairs within ``max_range_m``, paired as in the paper's protocol): ``k`` in 1/m.
+
+    A stereo point's depth error grows with the square of the range, and a pseudo-lidar frame
+    keeps the nearest of the pixels of each cell, so trunks appear nearer the camera the farther
+    they are; :func:`remove_range_bias` moves detections back by ``k * r**2``. None with fewer
+    than :data:`MIN_PAIRS_FOR_SD` pairs.
+    """
+    r2, err = [], []
+    for frame, found in zip(frames, detections, strict=True):
+        det = [d for d in found if math.hypot(d.x_m, d.y_m) <= max_range_m]
+        tru = [t for t in frame.trees if math.hypot(t.x_m, t.y_m) <= max_range_m]
+        if not det or not tru:
+            continue
+        m = match_clusters([[d.x_m, d.y_m] for d in det], [[t.x_m, t.y_m] for t in tru],
+                           max_distance_m=match_distance_m)  # fmt: skip
+        for i, j in m.pairs:
+            r = math.hypot(det[i].x_m, det[i].y_m)
+            if r <= 0:
+                continue
+            radial = ((det[i].x_m - tru[j].x_m) * det[i].x_m + (det[i].y_m - tru[j].y_m)
+                      * det[i].y_m) / r  # fmt: skip
+            r2.append(r * r)
+            err.append(radial)
+    if len(r2) < MIN_PAIRS_FOR_SD:
+        return None
+    a, e = np.asarray(r2), np.asarray(err)
+    return float(a @ e / (a @ a))
+
+
+def remove_range_bias(found: Sequence[TreeDetection], k_per_m: float) -> tuple[TreeDetection, ...]:
+    """``found`` with each centre moved along its viewing ray by ``-k_per_m * r**2`` (m)."""
+    out = []
+    for d in found:
+        r = math.hypot(d.x_m, d.y_m)
+        scale = 1.0 - k_per_m * r if r > 0 else 1.0
+        out.append(replace(d, x_m=d.x_m * scale, y_m=d.y_m * scale))
+    return tuple(out)

@@ -9,8 +9,10 @@ network with seeded weights and trains it with AdamW. Every epoch it
 2. steps over batches of ``batch_size`` frames, polling ``should_stop()`` before each;
 3. computes the validation loss (eval mode, no augmentation), calibrates the score threshold that
    maximises the validation F1 within 10 m (:func:`~.metrics.calibrate_score_threshold`: a
-   loaded model keeps only detections above it) and the paper's per-range-bin scores of the kept
-   validation detections against the validation labels (:mod:`.metrics`);
+   loaded model keeps only detections above it), the range bias along the viewing ray
+   (:func:`~.metrics.fit_range_bias`: a loaded model removes it) and the paper's per-range-bin
+   scores of the kept, corrected validation detections against the validation labels
+   (:mod:`.metrics`);
 4. writes ``checkpoint_last.pt`` (weights, optimiser and RNG state, history, the validation
    errors as the tracker's measurement noise ``measurement_sd_m``), and
    ``checkpoint_best.pt`` when the validation loss improved by more than ``min_improvement``;
@@ -51,8 +53,10 @@ from pipeline.detectors.training.dataset import dataset_stats, load_split, read_
 from pipeline.detectors.training.metrics import (
     EpochMetrics,
     calibrate_score_threshold,
+    fit_range_bias,
     measurement_sd,
     range_bin_metrics,
+    remove_range_bias,
 )
 from pipeline.io.atomic import write_atomic
 
@@ -304,6 +308,9 @@ def _train(
         )
         threshold, _ = calibrate_score_threshold(val_frames, found)
         found = [tuple(d for d in f if d.score >= threshold) for f in found]
+        range_bias = fit_range_bias(val_frames, found)
+        if range_bias is not None:
+            found = [remove_range_bias(f, range_bias) for f in found]
         epoch += 1
         improved = val_losses["total"] < best_loss - config.min_improvement
         if improved:
@@ -318,6 +325,7 @@ def _train(
             train_losses={k: v / len(batches) for k, v in sums.items()},
             val_losses=val_losses, bins=range_bin_metrics(val_frames, found), best=improved,
             measurement_sd_m=measurement_sd(val_frames, found), score_threshold=threshold,
+            range_bias_per_m=range_bias,
         )  # fmt: skip
         history.append(metrics)
         payload = {
@@ -327,7 +335,7 @@ def _train(
             "epochs_since_best": since_best, "elapsed_s": elapsed,
             "history": [h.as_dict() for h in history],
             "measurement_sd_m": metrics.as_dict()["measurement_sd_m"],
-            "score_threshold": threshold,
+            "score_threshold": threshold, "range_bias_per_m": range_bias,
         }  # fmt: skip
         if improved:
             write_checkpoint(out / BEST, payload)
