@@ -39,6 +39,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.ingest.headers import check_point_files, point_file_count
+from pipeline.ingest.limits import IngestLimits
 from pipeline.io.sequence_folder import POSES_FILE, Calibration, Frame, read_poses
 
 __all__ = [
@@ -134,32 +136,16 @@ def read_cloud_file(
 def cloud_header_point_count(path: Path) -> int | None:
     """The point count a point file's header claims, read without loading the points.
 
-    LAS/LAZ: the header's point count; PLY: ``element vertex N``; PCD: ``POINTS N``. None when the
-    header does not say (the caller then checks after reading). ``ValueError`` naming the file
-    for an unreadable LAS header.
+    LAS/LAZ: the header's point count; PLY: ``element vertex N``; PCD: ``POINTS N`` (the readers of
+    :mod:`pipeline.ingest.headers`). None when a PLY or PCD header does not say (the caller then
+    checks after reading). ``ValueError`` naming the file for an unreadable LAS header.
     """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix in _LAS_EXTENSIONS:
-        import laspy
-
-        try:
-            with laspy.open(path) as reader:
-                return int(reader.header.point_count)
-        except (laspy.errors.LaspyException, OSError, ValueError) as exc:
-            raise ValueError(f"{path}: not a readable LAS/LAZ file ({exc})") from exc
     try:
-        with path.open("rb") as handle:
-            head = handle.read(4096)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read ({exc})") from exc
-    for raw in head.split(b"\n")[:64]:
-        words = raw.strip().split()
-        if suffix == ".ply" and words[:2] == [b"element", b"vertex"] and len(words) == 3:
-            return int(words[2]) if words[2].isdigit() else None
-        if suffix == ".pcd" and words[:1] == [b"POINTS"] and len(words) == 2:
-            return int(words[1]) if words[1].isdigit() else None
-    return None
+        return point_file_count(path)
+    except ValueError:
+        if Path(path).suffix.lower() in _LAS_EXTENSIONS:
+            raise
+        return None
 
 
 def read_map_ply(path: Path) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8] | None]:
@@ -322,6 +308,10 @@ class PointFileFolderSource:
 
     def __len__(self) -> int:
         return len(self.frame_paths)
+
+    def check_limits(self, limits: IngestLimits) -> None:
+        """Points per frame and bytes of the recording, from the files' headers (no points read)."""
+        check_point_files(self.root, self.frame_paths, limits)
 
     def load_frame(self, index: int) -> Frame:
         """Read frame ``index`` (0-based); ``ValueError`` naming the file when it is malformed."""
