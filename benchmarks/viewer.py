@@ -41,10 +41,13 @@ detection run (paper defaults but ``min_cluster_points`` 500: the demo's 640 x 3
 preparation; the sequence is the one of the same name; the baseline's detection run and the
 benchmark's user are added to the copy when missing.
 
+The demo's 14 proposed and 6 candidate clusters cover ~400 status-coloured pixels of the default
+view, fewer than the 2,000 of ``--min-pixels``' default: pass ``--min-pixels 300`` with ``--demo``.
+
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.viewer [--points 2000000] [--trees 40] [--demo]
-        [--data-dir DIR] [--keep]
+        [--data-dir DIR] [--min-pixels 2000] [--keep]
 """
 
 from __future__ import annotations
