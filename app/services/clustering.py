@@ -4,6 +4,14 @@ A run's ``params`` hold the parameters, the ground actually used (``ground_used`
 when the RANSAC plane failed its check) and a one-line ``summary`` that says what was found, or
 why nothing was.
 
+Far trees (issue 11): with ``far_range_m`` set (default 15 m) and a pinhole camera in the
+sequence's calibration, the run also passes over the frames once for the long-range evidence map
+(:mod:`pipeline.cluster.far_run`) and adds every tree it shows to that range that the fused map's
+clusters do not hold as a proposed cluster without map points: its box is the trunk's cylinder
+(centre, diameter, ground to top, measured from its nearest views), its ``point_count`` the
+long-range map's points that measured it. ``params["far_trees"]`` counts them, and the summary
+says so (or why the pass was skipped).
+
 A new run never touches an earlier run. Decisions made on the previous run (accepted, deleted, or
 drawn by hand) are carried to the new run's matching clusters (same tree: their footprints overlap),
 and hand-drawn clusters without a match are re-created from the new map's points inside their box.
@@ -27,14 +35,23 @@ from app.models import Cluster, ClusterSet, ClusterSource, ClusterStatus, Sequen
 from app.services import audit
 from app.services.errors import InvalidInput, NotFound
 from app.services.sequences import get_sequence
-from app.services.storage import sequence_store, storage_errors
+from app.services.storage import ProgressCallback, sequence_store, storage_errors
+from pipeline.cluster.far import FarCamera, FarConfig, FarTree
+from pipeline.cluster.far_run import find_far_trees
 from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map, remove_ground
 from pipeline.cluster.seed import SeedConfig, SeededTree, clusters_from_tree_map
+from pipeline.executor import Executor
 from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.ground.ransac import RansacConfig
 from pipeline.ground.terrain import TerrainConfig
 from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
+from pipeline.io.frames import StoredFrames
+from pipeline.io.layout import (
+    MAP_POINTS_KEY,
+    POSES_KEY,
+    clusterset_ground_key,
+    clusterset_labels_key,
+)
 
 REVIEWED = (ClusterStatus.accepted, ClusterStatus.deleted)
 MATCH_MIN_OVERLAP = 0.3
@@ -60,6 +77,21 @@ class ClusterParams(BaseModel):
         description="Propose only clusters with a trunk (pipeline.cluster.trunk); the others "
         "become candidates. False: the paper's rule, every cluster of min_cluster_points.",
     )
+    far_range_m: float | None = Field(
+        default=15.0,
+        gt=0,
+        le=40.0,
+        description="Also find the trees the frames show to this horizontal range (m) that the "
+        "fused map does not hold (pipeline.cluster.far); None: only the fused map's clusters.",
+    )
+
+    def far_config(self) -> FarConfig | None:
+        if self.far_range_m is None:
+            return None
+        try:
+            return FarConfig(max_range_m=self.far_range_m)
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from exc
 
     def to_config(self) -> ClusterConfig:
         try:
@@ -115,8 +147,14 @@ def cluster_sequence(
     params: ClusterParams,
     actor_id: int | None,
     job_id: int | None = None,
+    executor: Executor | None = None,
+    on_progress: ProgressCallback | None = None,
 ) -> ClusterSet:
-    """Cluster the sequence's map into a new ClusterSet, carrying over earlier review. Commits."""
+    """Cluster the sequence's map into a new ClusterSet, carrying over earlier review. Commits.
+
+    ``executor`` and ``on_progress`` serve the pass over the frames of far discovery (module
+    docstring).
+    """
     sequence = get_sequence(session, sequence_id=sequence_id)
     if sequence.map_point_count == 0:
         raise InvalidInput(f"sequence {sequence.name!r} has no map yet; run `arborist fuse` first")
@@ -128,8 +166,15 @@ def cluster_sequence(
         result = cluster_map(points, config)
     except ValueError as exc:
         raise InvalidInput(f"clustering {sequence.name!r}: {exc}") from exc
+    far, far_note = _far_trees(store, sequence, params, result, executor, on_progress)
     previous = latest_cluster_set(session, sequence_id=sequence_id)
     labels = result.labels.copy()
+    summary = f"{result.summary(config)}; {far_note}"
+    if far:
+        notes = "".join(f"; {n}" for n in result.notes)
+        summary = (f"{len(result.proposed) + len(far)} proposed, "
+                   f"{len(result.clusters) - len(result.proposed)} candidates "
+                   f"(ground: {result.ground_used}{notes}); {far_note}")  # fmt: skip
     cluster_set = ClusterSet(
         sequence_id=sequence_id,
         algorithm="dbscan",
@@ -137,7 +182,8 @@ def cluster_sequence(
             **params.model_dump(),
             "map_sha256": sequence.map_params.get("sha256"),
             "ground_used": result.ground_used,  # "terrain" when the RANSAC plane was rejected
-            "summary": result.summary(config),
+            "far_trees": len(far),
+            "summary": summary,
         },
         parent_id=previous.id if previous else None,
         job_id=job_id,
@@ -148,10 +194,73 @@ def cluster_sequence(
     if cluster_set.id is None:
         raise RuntimeError("cluster set without id")
     rows = [_row(cluster_set.id, s.label, s, result) for s in result.clusters]
+    rows += [_far_row(cluster_set.id, len(result.clusters) + i, t) for i, t in enumerate(far)]
     carried = _carry_over(session, previous, rows, points, labels, result.ground, cluster_set.id)
     return _store_run(
         session, store=store, cluster_set=cluster_set, rows=rows, labels=labels,
         ground=result.ground, audit_extra=carried, actor_id=actor_id,
+    )  # fmt: skip
+
+
+def _far_trees(
+    store: ArrayStore,
+    sequence: Sequence,
+    params: ClusterParams,
+    result: ClusteringResult,
+    executor: Executor | None,
+    on_progress: ProgressCallback | None,
+) -> tuple[tuple[FarTree, ...], str]:
+    """The far trees of the sequence's frames (module docstring) and the summary's note."""
+    far_config = params.far_config()
+    if far_config is None:
+        return (), "far discovery off"
+    calib = sequence.calibration
+    needed = ("fx", "fy", "cx", "cy", "image_width", "image_height")
+    if sequence.frame_count == 0 or any(calib.get(k) is None for k in needed):
+        return (), "far discovery skipped: the sequence has no pinhole frames"
+    camera = FarCamera(
+        fx_px=float(calib["fx"]), fy_px=float(calib["fy"]), cx_px=float(calib["cx"]),
+        cy_px=float(calib["cy"]), width_px=int(calib["image_width"]),
+        height_px=int(calib["image_height"]),
+        stereo_baseline_m=float(calib.get("baseline") or 0.12),
+    )  # fmt: skip
+    known = [c for c in result.clusters if c.geometry.trunk_xy is not None]
+    known_xy = np.array([c.geometry.trunk_xy for c in known]).reshape(-1, 2)
+    radius = np.array([max(c.geometry.box.dx, c.geometry.box.dy) / 2 for c in known])
+    with storage_errors():
+        poses = np.asarray(store.read(POSES_KEY), dtype=np.float64)
+        try:
+            found = find_far_trees(
+                StoredFrames(str(store.root)).points, poses, camera, known_xy=known_xy,
+                known_radius_m=radius, config=far_config, executor=executor,
+                on_progress=on_progress,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise InvalidInput(f"far discovery on {sequence.name!r}: {exc}") from exc
+    return found.trees, (
+        f"{len(found.trees)} far trees to {far_config.max_range_m:g} m added "
+        f"(long-range map of {found.frames_used} frames)"
+    )
+
+
+def _far_row(cluster_set_id: int, label: int, tree: FarTree) -> Cluster:
+    """A proposed cluster for a far tree: no map points, its box the trunk's cylinder's."""
+    height = tree.top_z_m - tree.base_z_m
+    x, y = (float(v) for v in tree.centre_xy)
+    return Cluster(
+        cluster_set_id=cluster_set_id,
+        label=label,
+        status=ClusterStatus.proposed,
+        run_status=ClusterStatus.proposed,
+        source=ClusterSource.auto,
+        box_cx=x, box_cy=y, box_cz=tree.base_z_m + height / 2,
+        box_dx=tree.diameter_m, box_dy=tree.diameter_m, box_dz=height, box_yaw=0.0,
+        point_count=tree.point_count,
+        diameter_m=tree.diameter_m,
+        height_m=height,
+        trunk_x_m=x,
+        trunk_y_m=y,
+        base_z_m=tree.base_z_m,
     )  # fmt: skip
 
 

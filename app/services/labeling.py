@@ -22,6 +22,7 @@ from app.services.storage import (
     sequence_store,
     storage_errors,
 )
+from pipeline.cluster.far import cylinder_hull
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.export.prepare import PinholeCamera, label_and_sparsify
 from pipeline.export.sparsify_record import clear_sparsify_record, write_sparsify_record
@@ -107,10 +108,25 @@ def _label_inputs(
         labels = np.asarray(store.read(current_labels_key(run)))
         poses = np.asarray(store.read(POSES_KEY))
     by_label = {c.label: c.id for c in accepted if c.id is not None}
-    hulls = prepare_clusters(points, labels, sorted(by_label))
+    with_points = set(np.unique(labels[labels >= 0]).tolist())
+    hulls = prepare_clusters(points, labels, sorted(k for k in by_label if k in with_points))
+    hulls.update({c.label: _cylinder(c) for c in accepted if c.label not in with_points})
     feet = _feet(session, data_dir=data_dir, run_id=run.id, clusters=accepted, labels=labels)
     config = LabelConfig(max_range_m=params.max_range_m, min_points_inside=params.min_points_inside)
     return _LabelInputs(sequence, run.id, by_label, hulls, feet, poses, config)
+
+
+def _cylinder(cluster: Cluster) -> npt.NDArray[np.float64]:
+    """The hull of a cluster without map points (a far tree, pipeline.cluster.far): the upright
+    cylinder of its trunk centre (else box centre) and diameter (else its box's larger side),
+    from its box's bottom to its top."""
+    x = cluster.box_cx if cluster.trunk_x_m is None else cluster.trunk_x_m
+    y = cluster.box_cy if cluster.trunk_y_m is None else cluster.trunk_y_m
+    diameter = cluster.diameter_m or max(cluster.box_dx, cluster.box_dy)
+    bottom = cluster.box_cz - cluster.box_dz / 2
+    if not diameter > 0 or not cluster.box_dz > 0:
+        raise InvalidInput(f"cluster {cluster.id} has no points and an empty box; draw it again")
+    return cylinder_hull((x, y), diameter, bottom, bottom + cluster.box_dz)
 
 
 def _feet(

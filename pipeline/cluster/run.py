@@ -24,6 +24,12 @@ ground up over 1.5 m). This is where the paper's annotator removed its 5 false c
 
 ``trunks=False`` is the paper's rule: every cluster of ``min_cluster_points`` is proposed as is.
 
+Rules that follow the map (issue 11 item 8): with ``density_scaled=True`` the map's surface density
+and noise are measured on its non-ground points (:mod:`pipeline.cluster.density`) and the size rules
+(``min_cluster_points``, ``min_candidate_points``) scale with the density, the circle fits' inlier
+distances (trunk slices, DBH) with the surface noise, relative to the maps they were tuned on; the
+result's notes give the rules used.
+
 Ground that can't be fooled: with ``ground="ransac"`` the plane is checked
 (:func:`pipeline.ground.check.check_plane`: most points above it, near the lowest points); a
 plane that fails (a plot cleaned of its ground, whose densest layer is the canopy; a steep slope)
@@ -35,13 +41,20 @@ which also says why a run proposes nothing.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from pipeline.cluster.dbscan import dbscan
+from pipeline.cluster.density import (
+    REFERENCE_DENSITY_PER_M2,
+    REFERENCE_NOISE_M,
+    measure_density,
+    scaled_count,
+    scaled_distance,
+)
 from pipeline.cluster.geometry import TreeGeometry, measure_cluster
 from pipeline.cluster.trunk import TrunkConfig, TrunkModel, fit_trunk, trunk_mask
 from pipeline.ground.check import PlaneCheckConfig, check_plane
@@ -88,6 +101,17 @@ class ClusterConfig:
     plane_check : PlaneCheckConfig or None
         Tests of the RANSAC plane (module docstring); a plane that fails them gives way to the
         terrain model. None trusts the plane (the paper).
+    density_scaled : bool, default=False
+        Scale the size rules with the map's surface density and the inlier distances with its
+        surface noise (module docstring); False: the counts and distances as given.
+    reference_density_per_m2 : float, default=20000.0
+        Surface density (points per m^2) that ``min_cluster_points`` and ``min_candidate_points``
+        are meant for.
+    reference_noise_m : float, default=0.008
+        Surface thickness (RMS, m) that the inlier distances (``trunk.inlier_m``,
+        ``dbh_inlier_m``) are meant for.
+    dbh_inlier_m : float, default=0.02
+        Inlier distance of the DBH circle fit, metres.
     """
 
     ground: GroundMethod = "ransac"
@@ -104,8 +128,16 @@ class ClusterConfig:
     trunk_clearance_m: float = 0.15
     stack_margin_m: float = 0.1
     plane_check: PlaneCheckConfig | None = field(default_factory=PlaneCheckConfig)
+    density_scaled: bool = False
+    reference_density_per_m2: float = REFERENCE_DENSITY_PER_M2
+    reference_noise_m: float = REFERENCE_NOISE_M
+    dbh_inlier_m: float = 0.02
 
     def __post_init__(self) -> None:
+        if not (self.reference_density_per_m2 > 0 and self.reference_noise_m > 0):
+            raise ValueError("reference_density_per_m2 and reference_noise_m must be > 0")
+        if not self.dbh_inlier_m > 0:
+            raise ValueError(f"dbh_inlier_m must be > 0, got {self.dbh_inlier_m}")
         if self.ground not in ("ransac", "terrain"):
             raise ValueError(f"ground must be 'ransac' or 'terrain', got {self.ground!r}")
         if not 1 <= self.min_candidate_points <= self.min_cluster_points:
@@ -319,6 +351,10 @@ def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> C
     labels = np.full(len(pts), -1, dtype=np.int32)
     if above.size == 0:
         return ClusteringResult(ground, labels, (), height, found_ground.method, found_ground.notes)
+    notes = found_ground.notes
+    if cfg.density_scaled and above.size >= 4:
+        cfg, note = _scaled(cfg, pts[above])
+        notes = (*notes, note)
     raw = dbscan(pts[above], eps_m=cfg.eps_m, min_samples=cfg.min_samples).labels
     order = np.argsort(raw, kind="stable")
     ids, starts, counts = np.unique(raw[order], return_index=True, return_counts=True)
@@ -354,18 +390,40 @@ def cluster_map(points: npt.ArrayLike, config: ClusterConfig | None = None) -> C
                 label = len(clusters)
                 labels[union[mask]] = label
                 geometry = measure_cluster(
-                    pts[union[mask]], ground_height=height, breast_height_m=cfg.breast_height_m
+                    pts[union[mask]],
+                    ground_height=height,
+                    breast_height_m=cfg.breast_height_m,
+                    inlier_m=cfg.dbh_inlier_m,
                 )
                 clusters.append(ClusterSummary(label, int(np.count_nonzero(mask)), False, geometry))
             continue
         label = len(clusters)
         labels[members] = label
         geometry = measure_cluster(
-            pts[members], ground_height=height, breast_height_m=cfg.breast_height_m
+            pts[members],
+            ground_height=height,
+            breast_height_m=cfg.breast_height_m,
+            inlier_m=cfg.dbh_inlier_m,
         )
         candidate = len(members) < cfg.min_cluster_points or cfg.trunks
         clusters.append(ClusterSummary(label, len(members), candidate, geometry))
     n_dbscan = int(np.count_nonzero(ids >= 0))
-    return ClusteringResult(
-        ground, labels, tuple(clusters), height, found_ground.method, found_ground.notes, n_dbscan
+    return ClusteringResult(ground, labels, tuple(clusters), height, found_ground.method, notes,
+                            n_dbscan)  # fmt: skip
+
+
+def _scaled(cfg: ClusterConfig, above: npt.NDArray[np.float64]) -> tuple[ClusterConfig, str]:
+    """``cfg`` with its rules scaled to the map's density and noise, and the note saying so."""
+    density = measure_density(above)
+    size = scaled_count(cfg.min_cluster_points, density, cfg.reference_density_per_m2)
+    small = min(size, scaled_count(cfg.min_candidate_points, density, cfg.reference_density_per_m2))
+    trunk_inlier = scaled_distance(cfg.trunk.inlier_m, density, cfg.reference_noise_m)
+    dbh_inlier = scaled_distance(cfg.dbh_inlier_m, density, cfg.reference_noise_m)
+    scaled = replace(cfg, min_cluster_points=size, min_candidate_points=small,
+                     trunk=replace(cfg.trunk, inlier_m=trunk_inlier), dbh_inlier_m=dbh_inlier)  # fmt: skip
+    note = (
+        f"rules scaled to the map's {density.surface_density_per_m2:,.0f} points/m^2 and "
+        f"{density.surface_noise_m * 1000:.0f} mm surfaces: min_cluster_points {size}, "
+        f"min_candidate_points {small}, inlier {trunk_inlier:.3f} m"
     )
+    return scaled, note

@@ -1,5 +1,8 @@
 """Per-frame box labels from the clustered global map (paper section III-A, label generation).
 
+This module labels one frame; :mod:`pipeline.labels.sequence` labels a sequence frame-parallel and
+:mod:`pipeline.labels.arrays` stores labels as one array.
+
 For every frame ``k`` and every tree cluster ``Z_i`` (world frame) the cluster is moved into the
 camera frame with ``T_camera_world = invert(T_world_camera_k)``, an axis-aligned box (yaw 0, axes
 of the camera frame: x forward, y left, z up) is fitted around it, and the box is kept only if the
@@ -28,7 +31,7 @@ organized frames with known intrinsics, x-slices of the sorted frame otherwise.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,34 +39,25 @@ import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.box_counts import PointCounter, pinhole
-from pipeline.executor import Executor, ProgressCallback, SerialExecutor
 from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.geometry.transforms import apply, check_transform, invert
 
 __all__ = [
-    "LABEL_COLUMNS",
     "FrameLabel",
     "LabelConfig",
     "check_feet",
     "cluster_boxes",
-    "clusters_in_reach",
     "frame_labels",
-    "label_sequence",
-    "labels_from_array",
-    "labels_to_array",
+    "is_int",
     "prepare_clusters",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Columns of :func:`labels_to_array`.
-LABEL_COLUMNS = (
-    "frame_index", "cluster_id", "x", "y", "z", "dx", "dy", "dz", "yaw", "points_inside",
-)  # fmt: skip
 _MIN_HULL_POINTS = 5  # below this a hull saves nothing (and Qhull needs 4 non-coplanar points)
 
 
-def _is_int(value: object) -> bool:
+def is_int(value: object) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
@@ -92,7 +86,7 @@ class LabelConfig:
     def __post_init__(self) -> None:
         if not (isinstance(self.max_range_m, int | float) and self.max_range_m > 0):  # NaN too
             raise ValueError(f"max_range_m must be > 0 (inf allowed), got {self.max_range_m!r}")
-        if not _is_int(self.min_points_inside) or self.min_points_inside < 0:
+        if not is_int(self.min_points_inside) or self.min_points_inside < 0:
             raise ValueError(
                 f"min_points_inside must be an integer >= 0, got {self.min_points_inside!r}"
             )
@@ -120,11 +114,11 @@ class FrameLabel:
     points_inside: int
 
     def __post_init__(self) -> None:
-        if not _is_int(self.cluster_id):
+        if not is_int(self.cluster_id):
             raise ValueError(f"cluster_id must be an int, got {self.cluster_id!r}")
         if not isinstance(self.box, Box3D):
             raise ValueError(f"box must be a Box3D, got {type(self.box).__name__}")
-        if not _is_int(self.points_inside) or self.points_inside < 0:
+        if not is_int(self.points_inside) or self.points_inside < 0:
             raise ValueError(f"points_inside must be an integer >= 0, got {self.points_inside!r}")
         object.__setattr__(self, "cluster_id", int(self.cluster_id))
         object.__setattr__(self, "points_inside", int(self.points_inside))
@@ -170,7 +164,7 @@ def prepare_clusters(
         raise ValueError(
             f"labels must be integers of shape ({len(pts)},), got {lab.dtype} {lab.shape}"
         )
-    if not all(_is_int(c) for c in cluster_ids) or len(set(cluster_ids)) != len(cluster_ids):
+    if not all(is_int(c) for c in cluster_ids) or len(set(cluster_ids)) != len(cluster_ids):
         raise ValueError(f"cluster_ids must be distinct integers, got {list(cluster_ids)}")
     ids = [int(c) for c in cluster_ids]
     finite = np.all(np.isfinite(pts), axis=1)
@@ -306,174 +300,3 @@ def frame_labels(
         for c, b in near
     ]
     return tuple(f for f in counted if f.points_inside >= config.min_points_inside)
-
-
-@dataclass(frozen=True)
-class _FrameTask:
-    index: int
-    pose: FloatArray
-    hulls: Mapping[int, FloatArray]
-    load_frame: Callable[[int], npt.NDArray[np.floating]]
-    config: LabelConfig
-    camera: tuple[float | None, float | None, float | None, float | None]
-    feet: Mapping[int, FloatArray]
-
-
-def _run_frame(task: _FrameTask) -> tuple[FrameLabel, ...]:
-    if not task.hulls:  # nothing near this frame: skip loading it
-        return ()
-    fx, fy, cx, cy = task.camera
-    frame = task.load_frame(task.index)
-    feet = {c: task.feet[c] for c in task.hulls if c in task.feet}
-    return frame_labels(
-        task.hulls, task.pose, frame, task.config, feet=feet, fx_px=fx, fy_px=fy, cx_px=cx,
-        cy_px=cy,
-    )  # fmt: skip
-
-
-def clusters_in_reach(
-    hulls: Mapping[int, FloatArray], poses: FloatArray, max_range_m: float
-) -> list[dict[int, FloatArray]]:
-    """Per pose the clusters whose box centre can be within range: a cheap, exact superset.
-
-    Every vertex lies within ``r`` of its cluster's bounding-box centre ``p``, so each axis of the
-    camera-frame box centre lies within ``r`` of ``T p``; the range is at least
-    ``hypot(T p) - sqrt(2) r``.
-    """
-    if not hulls or math.isinf(max_range_m):
-        return [dict(hulls) for _ in poses]
-    ids = list(hulls)
-    lo = np.array([hulls[c].min(axis=0) for c in ids])
-    hi = np.array([hulls[c].max(axis=0) for c in ids])
-    centres = (lo + hi) / 2
-    reach = math.sqrt(2) * np.linalg.norm(hi - lo, axis=1) / 2 * (1 + 1e-9) + 1e-9
-    out = []
-    for pose in poses:
-        local = apply(invert(pose), centres)
-        keep = np.hypot(local[:, 0], local[:, 1]) - reach <= max_range_m
-        out.append({c: hulls[c] for c, k in zip(ids, keep, strict=True) if k})
-    return out
-
-
-def label_sequence(
-    hulls: Mapping[int, npt.ArrayLike],
-    poses: npt.ArrayLike,
-    load_frame: Callable[[int], npt.NDArray[np.floating]],
-    *,
-    config: LabelConfig | None = None,
-    feet: Mapping[int, npt.ArrayLike] | None = None,
-    executor: Executor | None = None,
-    on_progress: ProgressCallback | None = None,
-    fx_px: float | None = None,
-    fy_px: float | None = None,
-    cx_px: float | None = None,
-    cy_px: float | None = None,
-) -> tuple[tuple[FrameLabel, ...], ...]:
-    """:func:`frame_labels` for every frame of a sequence, frame-parallel.
-
-    Parameters
-    ----------
-    hulls : mapping of int to array-like of shape (M_i, 3)
-        World-frame hull vertices per cluster id (:func:`prepare_clusters`).
-    poses : array-like of shape (K, 4, 4)
-        ``T_world_camera`` per frame; frame ``k`` is ``load_frame(k)``.
-    load_frame : callable of int returning an array of shape (H, W, 3) or (N, 3)
-        Loads frame ``k``'s camera-frame points (NaN = no depth). Runs in the executor's workers,
-        so it must be picklable for a process pool (a module-level function or
-        :class:`pipeline.io.frames.StoredFrames`, its ``points`` method). Not called for a frame with no cluster within range.
-    config : LabelConfig, default=LabelConfig()
-    feet : mapping of int to array-like of shape (3,), optional
-        World-frame feet of the clusters' trees: their boxes stand on them (:func:`frame_labels`).
-    executor : Executor, default=SerialExecutor()
-    on_progress : callable of (done, total), optional
-        Called after each frame (see :class:`~pipeline.executor.Executor`).
-    fx_px, fy_px, cx_px, cy_px : float, optional
-        Pinhole intrinsics of the frames (px), for the faster, identical count of organized
-        frames (see :func:`frame_labels`).
-
-    Returns
-    -------
-    tuple of K tuples of FrameLabel, in frame order
-    """
-    config = LabelConfig() if config is None else config
-    pinhole(fx_px, fy_px, cx_px, cy_px)  # validates them here rather than in every worker
-    camera = (fx_px, fy_px, cx_px, cy_px)
-    pose_arr = np.asarray(poses, dtype=np.float64)
-    if pose_arr.ndim != 3 or pose_arr.shape[1:] != (4, 4):
-        raise ValueError(f"poses must have shape (K, 4, 4), got {pose_arr.shape}")
-    clean: dict[int, FloatArray] = {}
-    for cid, v in hulls.items():
-        arr = np.asarray(v, dtype=np.float64)
-        if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) == 0:
-            raise ValueError(f"hull of cluster {cid} must have shape (M >= 1, 3), got {arr.shape}")
-        clean[int(cid)] = arr
-    for k, pose in enumerate(pose_arr):
-        check_transform(pose, name=f"pose of frame {k}")
-    foot_of = check_feet(feet)
-    near = clusters_in_reach(clean, pose_arr, config.max_range_m)
-    tasks = [
-        _FrameTask(k, pose, near[k], load_frame, config, camera, foot_of)
-        for k, pose in enumerate(pose_arr)
-    ]
-    runner = SerialExecutor() if executor is None else executor
-    return tuple(runner.map(_run_frame, tasks, on_progress=on_progress))
-
-
-def labels_to_array(per_frame: Sequence[Sequence[FrameLabel]]) -> FloatArray:
-    """Flatten per-frame labels into one array for the :class:`ArrayStore`.
-
-    Parameters
-    ----------
-    per_frame : sequence of sequences of FrameLabel
-        Labels of frame 0, 1, ... (as from :func:`label_sequence`).
-
-    Returns
-    -------
-    ndarray of shape (M, 10), float64
-        One row per label, columns :data:`LABEL_COLUMNS`: ``frame_index, cluster_id, x, y, z,
-        dx, dy, dz, yaw, points_inside`` (m, rad), in frame order then the given order.
-    """
-    rows = [
-        [float(k), float(label.cluster_id), *label.box.as_array(), float(label.points_inside)]
-        for k, labels in enumerate(per_frame)
-        for label in labels
-    ]
-    return np.array(rows, dtype=np.float64).reshape(-1, len(LABEL_COLUMNS))
-
-
-def labels_from_array(
-    array: npt.ArrayLike, n_frames: int | None = None
-) -> tuple[tuple[FrameLabel, ...], ...]:
-    """Inverse of :func:`labels_to_array`.
-
-    Parameters
-    ----------
-    array : array-like of shape (M, 10)
-        Rows as written by :func:`labels_to_array`.
-    n_frames : int, optional
-        Number of frames; default ``max(frame_index) + 1`` (0 for no rows). Give it to keep
-        trailing frames without labels.
-
-    Returns
-    -------
-    tuple of n_frames tuples of FrameLabel, each frame's rows in array order
-    """
-    arr = np.asarray(array, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != len(LABEL_COLUMNS):
-        raise ValueError(f"label array must have shape (M, {len(LABEL_COLUMNS)}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("label array contains NaN or inf")
-    for col in (0, 1, 9):
-        if np.any(arr[:, col] != np.round(arr[:, col])):
-            raise ValueError(f"label array column {LABEL_COLUMNS[col]} must hold integers")
-    if np.any(arr[:, 0] < 0):
-        raise ValueError("label array frame_index must be >= 0")
-    needed = int(arr[:, 0].max()) + 1 if len(arr) else 0
-    count = needed if n_frames is None else n_frames
-    if not _is_int(count) or count < needed:
-        raise ValueError(f"n_frames must be an integer >= {needed}, got {n_frames!r}")
-    frames: list[list[FrameLabel]] = [[] for _ in range(count)]
-    for row in arr:
-        box = Box3D.from_array(row[2:9])
-        frames[int(row[0])].append(FrameLabel(int(row[1]), box, int(row[9])))
-    return tuple(tuple(f) for f in frames)
