@@ -15,11 +15,17 @@ that have a label of a cluster matched to the tree; clusters are matched to stem
 within 0.5 m, Hungarian), the label's centre error against the true trunk centre at breast height
 in the true camera frame (p50, p95), the diameter error ``(dx + dy) / 2 - dbh`` (mean absolute),
 and false labels (of clusters matched to no stem). Box bottoms against the true ground under the
-tree, labels without points in the frame, far trees found and false.
+tree, labels without points in the frame and without points in its sparsified scan (the
+export's velodyne file, which drops them), far trees found and false.
 
-``--table clustering``: discovery for 1280 x 720 / 640 x 360 x every 5th / every 30th frame
-(same plot): the fused map's clustering as :mod:`benchmarks.quality` scores it (recall over the
-observable trees, false clusters, DBH MAE) and far discovery's trees (found, false, diameter MAE).
+Both tables also give the fused map's clustering as :mod:`benchmarks.quality` scores it
+(``near_*``: recall over the trees observable within the fusion range, false clusters, DBH MAE,
+the label error p95 under 5 m against the seen trunk surface) and far discovery's trees
+(``far_*``: found, false, diameter MAE).
+
+``--table clustering``: those figures for 1280 x 720 / 640 x 360 x every 5th / every 30th frame
+of the same plot, one row each (``--width``/``--height``/``--stride`` of a ``labels`` run give one
+of them with its bins).
 
 Usage (from the repository root)::
 
@@ -60,6 +66,7 @@ from pipeline.labels import FrameLabel, label_sequence
 from pipeline.sim import SimConfig, build_scene, generate_sequence
 from pipeline.sim.scene import BREAST_HEIGHT_M, Scene
 from pipeline.sim.truth import seen_trunks
+from pipeline.sparsify import SparsifyConfig, sparsify
 
 Labels = tuple[tuple[FrameLabel, ...], ...]
 EDGES = tuple(float(e) for e in range(16))
@@ -155,6 +162,21 @@ def _bins(
                   "centre_p95_10_15_m": p95(10, 15)}  # fmt: skip
 
 
+def _without_sparse_points(folder: Path, per_frame: Labels, config: SimConfig) -> int:
+    """Labels with no point of the frame's sparsified scan (the export's velodyne file) inside:
+    the export drops them (issue 11 item 3)."""
+    c = config.camera
+    empty = 0
+    for k, labels in enumerate(per_frame):
+        if not labels:
+            continue
+        sparse = sparsify(_points(folder, k), config=SparsifyConfig(), fx_px=c.fx_px,
+                          image_width_px=c.width_px, cx_px=c.cx_px, cy_px=c.cy_px, fy_px=c.fy_px)  # fmt: skip
+        xyz = np.asarray(sparse[:, :3], dtype=np.float64)
+        empty += sum(not np.any(f.box.contains(xyz)) for f in labels)
+    return empty
+
+
 def _match(xy: Sequence[npt.ArrayLike], ids: Sequence[int], scene: Scene) -> dict[int, int]:
     trees_xy = np.array([[t.x_m, t.y_m] for t in scene.trees])
     matching = match_clusters(np.array(xy).reshape(-1, 2), trees_xy, 0.5)
@@ -187,6 +209,9 @@ def labels_table(folder: Path, config: SimConfig, args: argparse.Namespace) -> d
     before_map = _match(near_xy, near_ids, scene)
     after_map = _match(near_xy + [t.centre_xy for t in far],
                        near_ids + [first + i for i in range(len(far))], scene)  # fmt: skip
+    near_truth = config.camera.resized(max(16, round(config.camera.width_px * scale)),
+                                       max(16, round(config.camera.height_px * scale)))  # fmt: skip
+    report = evaluate_run(run, scene, truth_camera=near_truth, log=log)
     before_rows, before = _bins(run.per_frame, before_map, scene, gt.poses_true, shown)
     after_rows, after_sum = _bins(after, after_map, scene, gt.poses_true, shown)
     feet = {t: (tree.x_m, tree.y_m, tree.base_z_m) for t, tree in enumerate(scene.trees)}
@@ -199,14 +224,25 @@ def labels_table(folder: Path, config: SimConfig, args: argparse.Namespace) -> d
         print(f"{a['lo_m']:4.0f}-{a['hi_m']:<4.0f} {b['recall']!s:>12} {b['centre_p95_m']!s:>11} "
               f"{a['recall']!s:>14} {a['centre_p95_m']!s:>11} {a['diameter_mae_m']!s:>9} "
               f"{a['shown']:6d}")  # fmt: skip
+    matched_trees = set(after_map.values())
     return {
+        "width": config.camera.width_px, "height": config.camera.height_px,
+        "stride": config.frame_stride, "frames": report.frames, "map_points": report.map_points,
+        "near_trees_observable": report.trees, "near_found": report.found,
+        "near_recall": round(report.recall, 3), "near_proposed": report.proposed,
+        "near_candidates": report.candidates, "near_false": report.false_clusters,
+        "near_dbh_mae_m": round(report.dbh_mae_m, 3), "near_dbh_count": report.dbh_count,
+        "near_label_err_m_lt5": round(report.label_err_m_lt5, 3),
+        "trees_labelled": len(matched_trees), "gt_trees": report.gt_trees,
+        "trees_shown": int(np.count_nonzero(shown.any(axis=0))),
         "before": before, "after": after_sum,
         "bottom_p95_m": round(float(np.percentile(np.abs(bottom), 95)), 3) if len(bottom) else None,
         "bottom_within_0_1": round(float(np.mean(np.abs(bottom) <= 0.1)), 3) if len(bottom) else None,
         "labels_without_points": sum(f.points_inside == 0 for fr in after for f in fr),
+        "labels_without_sparse_points": _without_sparse_points(folder, after, config),
         "labels_before": sum(len(f) for f in run.per_frame),
         "labels_after": sum(len(f) for f in after),
-        "near_proposed": len(near), "far_trees": len(far),
+        "far_trees": len(far),
         "far_false": len(far) - len(far_matched),
         "far_diameter_mae_m": round(float(np.mean([abs(far[c - first].diameter_m - dbh[t])
                                                    for c, t in far_matched.items()])), 3)
@@ -217,33 +253,9 @@ def labels_table(folder: Path, config: SimConfig, args: argparse.Namespace) -> d
 
 
 def clustering_row(folder: Path, config: SimConfig, args: argparse.Namespace) -> dict[str, Any]:
-    """Discovery figures of one recording (module docstring)."""
-    scene = build_scene(config)
-    run = run_pipeline(folder, fusion=fusion_config(FuseParams()),
-                       cluster=ClusterParams().to_config(),
-                       labels=label_config(LabelParams()), log=log)  # fmt: skip
-    scale = args.truth_scale
-    truth = config.camera.resized(max(16, round(config.camera.width_px * scale)),
-                                  max(16, round(config.camera.height_px * scale)))  # fmt: skip
-    report = evaluate_run(run, scene, truth_camera=truth, log=log)
-    far, _, seconds = far_labels(run, config)
-    first = len(run.clustering.clusters)
-    matched = _match([t.centre_xy for t in far], [first + i for i in range(len(far))], scene)
-    dbh = np.array([t.dbh_m for t in scene.trees])
-    return {
-        "width": config.camera.width_px, "height": config.camera.height_px,
-        "stride": config.frame_stride, "frames": report.frames, "map_points": report.map_points,
-        "near_trees_observable": report.trees, "near_found": report.found,
-        "near_recall": round(report.recall, 3), "near_proposed": report.proposed,
-        "near_candidates": report.candidates, "near_false": report.false_clusters,
-        "near_dbh_mae_m": round(report.dbh_mae_m, 3), "near_dbh_count": report.dbh_count,
-        "far_trees": len(far), "far_matched": len(matched), "far_false": len(far) - len(matched),
-        "far_diameter_mae_m": round(float(np.mean([abs(far[c - first].diameter_m - dbh[t])
-                                                   for c, t in matched.items()])), 3)
-        if matched else None,
-        "trees_found_total": report.found + len(set(matched.values())),
-        "gt_trees": report.gt_trees, "far_seconds": round(seconds, 1),
-    }  # fmt: skip
+    """Discovery figures of one recording (module docstring): the labels table without bins."""
+    row = labels_table(folder, config, args)
+    return {k: v for k, v in row.items() if not k.startswith("bins_")}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,10 +21,15 @@ long-range evidence map (:mod:`pipeline.mapping.far`):
    out: the near map measures those better.
 4. Each tree is measured from its nearest observations: the voxels within ``measure_radius_m``
    weighted by their inverse-variance ``info`` (nearest views dominate). Across the viewing
-   direction (from the info-weighted camera position) a trunk's visible surface spreads uniformly
-   over its diameter, so the diameter is the 10-90 % range of the lateral offsets over 0.8, the
-   lateral centre their middle; along it the front surface lies on average ``pi r / 4`` in front
-   of the axis, so the centre is the weighted mean depth plus that.
+   direction (from the info-weighted camera position) a trunk's visible surface spreads evenly
+   over its diameter, and lateral positions are precise even far away (the noise is along the
+   ray): the diameter is the width at half its maximum of the lateral profile of the voxels'
+   evidence (every frame's view counts alike there; the nearest view alone may see part of a
+   trunk), in ``profile_bin_m`` bins smoothed over three, around its peak, the lateral centre that
+   width's middle (foliage and neighbours beside the trunk, thinner in the profile, are left out);
+   along the ray the front surface lies on average ``pi r / 4`` in front of the axis, so the
+   centre is the weighted median depth of the trunk's voxels plus that. Then once more on the
+   voxels within the found radius plus ``2 cell_m``.
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ from pipeline.types import FloatArray
 __all__ = ["FarCamera", "FarConfig", "FarTree", "cylinder_hull", "discover_far_trees"]
 
 GroundHeight = Callable[[FloatArray], FloatArray]
-_UNIFORM_SPREAD = 0.8  # the 10-90 % range of a uniform distribution over its width
+_PEAK_SEARCH_M = 0.15  # the trunk's lateral profile peaks within this of the evidence peak
 
 
 @dataclass(frozen=True)
@@ -103,6 +108,8 @@ class FarConfig:
         Voxels within this of a tree's column measure it, metres.
     max_range_m : float, default=15.0
         Columns farther than this from every camera are never in view, metres.
+    profile_bin_m : float, default=0.02
+        Bin of the lateral profile that measures the diameter, metres.
     """
 
     cell_m: float = 0.1
@@ -117,10 +124,11 @@ class FarConfig:
     known_clearance_m: float = 0.5
     measure_radius_m: float = 0.4
     max_range_m: float = 15.0
+    profile_bin_m: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("cell_m", "slice_m", "nms_radius_m", "tail_width_m", "measure_radius_m",
-                     "max_range_m", "min_evidence_frames"):  # fmt: skip
+                     "max_range_m", "min_evidence_frames", "profile_bin_m"):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -231,7 +239,7 @@ def _peaks(trunk: FloatArray, seen: FloatArray, grid: _Grid, config: FarConfig) 
 
 
 def _measure(
-    far: FarMap, near: npt.NDArray[np.intp], peak_xy: FloatArray
+    far: FarMap, near: npt.NDArray[np.intp], peak_xy: FloatArray, bin_m: float
 ) -> tuple[FloatArray, float, FloatArray, float] | None:
     """Centre, diameter, viewing camera and nearest range of one tree from its voxels."""
     pts, info = far.points[near], far.info[near]
@@ -245,13 +253,26 @@ def _measure(
     side = np.array([-u[1], u[0]])
     rel = pts[:, :2] - peak_xy
     lateral, depth = rel @ side, rel @ u
-    order = np.argsort(lateral)
-    cum = np.cumsum(info[order]) / info.sum()
-    q10 = float(lateral[order][np.searchsorted(cum, 0.1)])
-    q90 = float(lateral[order][min(np.searchsorted(cum, 0.9), len(cum) - 1)])
-    diameter = max((q90 - q10) / _UNIFORM_SPREAD, far.voxel_m)
-    front = float(np.average(depth, weights=info))
-    centre = peak_xy + side * (q10 + q90) / 2 + u * (front + math.pi * diameter / 8)
+    reach = max(float(np.abs(lateral).max()), bin_m)
+    edges = np.arange(-reach, reach + 2 * bin_m, bin_m) - bin_m / 2
+    profile = np.convolve(np.histogram(lateral, bins=edges, weights=far.evidence[near])[0], np.ones(3) / 3,
+                          mode="same")  # fmt: skip
+    middle = int(np.searchsorted(edges, 0.0)) - 1
+    span = max(1, round(_PEAK_SEARCH_M / bin_m))
+    lo_i = max(0, middle - span)
+    peak = lo_i + int(np.argmax(profile[lo_i : middle + span + 1]))
+    left = right = peak
+    while left > 0 and profile[left - 1] >= profile[peak] / 2:
+        left -= 1
+    while right < len(profile) - 1 and profile[right + 1] >= profile[peak] / 2:
+        right += 1
+    a, b = float(edges[left]), float(edges[right + 1])
+    diameter = max(b - a, far.voxel_m)
+    inside = (lateral >= a) & (lateral <= b)
+    order = np.argsort(depth[inside])
+    cum = np.cumsum(info[inside][order]) / info[inside].sum()
+    front = float(depth[inside][order][min(np.searchsorted(cum, 0.5), len(cum) - 1)])
+    centre = peak_xy + side * (a + b) / 2 + u * (front + math.pi * diameter / 8)
     return centre, diameter, camera, float(far.nearest_m[near].min())
 
 
@@ -359,11 +380,11 @@ def discover_far_trees(
         column = above[np.concatenate([order[a:b] for a, b in zip(lo_at, hi_at, strict=True)])]
         column = column[np.hypot(*(pts[column, :2] - peak).T) <= cfg.measure_radius_m]
         near = column[height[column] < top]
-        measured = _measure(far, near, peak)
+        measured = _measure(far, near, peak, cfg.profile_bin_m)
         if measured is not None:  # again on the trunk alone: foliage and neighbours left out
             tight = near[np.hypot(*(pts[near, :2] - measured[0]).T)
                          <= min(cfg.measure_radius_m, measured[1] / 2 + 2 * cfg.cell_m)]  # fmt: skip
-            measured = _measure(far, tight, measured[0]) or measured
+            measured = _measure(far, tight, measured[0], cfg.profile_bin_m) or measured
         if measured is None:
             continue
         centre, diameter, cam, nearest = measured
