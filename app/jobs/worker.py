@@ -2,11 +2,14 @@
 
 Several workers (threads in ``arborist serve`` or processes from ``arborist worker``) may share one
 database: claims are atomic (``app.services.jobs.claim_next``). Each loop also re-queues jobs whose
-worker died, so a worker killed mid-job never leaves its job ``running`` forever.
+worker died, so a worker killed mid-job never leaves its job ``running`` forever. A handler runs inside
+``app.jobs.fencing.attempt_fence``: once its attempt lost the job, its commits and published files are
+refused.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import socket
@@ -19,7 +22,9 @@ from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
 from app.jobs.context import JobCancelled, JobContext
+from app.jobs.fencing import attempt_fence
 from app.models import Job
+from app.services import job_logs
 from app.services import jobs as job_service
 from app.services.errors import DomainError
 from app.services.job_kinds import get_kind
@@ -87,18 +92,29 @@ class Worker:
         if job.id is None:
             raise RuntimeError("job row without id")
         ctx = JobContext(
-            job_id=job.id, worker_id=self.worker_id, engine=self.engine, settings=self.settings
+            job_id=job.id,
+            worker_id=self.worker_id,
+            engine=self.engine,
+            settings=self.settings,
+            attempt=job.attempts,
         )
         beat_stop = threading.Event()
         beat = threading.Thread(
             target=self._heartbeat, args=(ctx, beat_stop), name=f"heartbeat-{job.id}", daemon=True
         )
         beat.start()
+        ctx.log(
+            f"started {job.kind} (attempt {job.attempts} of {job.max_attempts}) on {self.worker_id}"
+        )
+        records = job_logs.ThreadLogHandler(data_dir=self.settings.data_dir, job_id=job.id)
+        logging.getLogger().addHandler(records)
         try:
             outcome = self._call_handler(job, ctx)
         finally:
+            logging.getLogger().removeHandler(records)
             beat_stop.set()
             beat.join()
+        ctx.log(_outcome_line(*outcome))
         with session_scope(self.engine) as session:
             kind, payload = outcome
             if kind == "succeeded":
@@ -122,9 +138,13 @@ class Worker:
             spec = get_kind(job.kind)
             params = spec.params_model.model_validate(job.params)
             handler = spec.resolve_handler()
-            result = handler(ctx, params)
+            with attempt_fence(ctx):
+                result = handler(ctx, params)
         except JobCancelled:
             return "cancelled", None
+        except job_service.StaleAttempt as exc:
+            log.warning("job %s: %s", job.id, exc.detail)
+            return "failed", exc.detail
         except DomainError as exc:
             return "failed", exc.detail
         except Exception as exc:
@@ -137,6 +157,7 @@ class Worker:
 
     def _heartbeat(self, ctx: JobContext, stop: threading.Event) -> None:
         while not stop.wait(self.settings.heartbeat_s):
+            checked_at = time.monotonic()
             try:
                 with session_scope(self.engine) as session:
                     lease = job_service.heartbeat(
@@ -145,7 +166,9 @@ class Worker:
             except Exception:
                 log.exception("job %s: heartbeat failed", ctx.job_id)
                 continue
-            ctx.note_lease(owned=lease.owned, cancel_requested=lease.cancel_requested)
+            ctx.note_lease(
+                owned=lease.owned, cancel_requested=lease.cancel_requested, checked_at=checked_at
+            )
 
 
 class WorkerThread:
@@ -163,3 +186,19 @@ class WorkerThread:
     def stop(self, timeout_s: float = 10.0) -> None:
         self.worker.stop()
         self._thread.join(timeout_s)
+
+
+def _outcome_line(kind: str, payload: object) -> str:
+    """The job log's last line: how the job ended (its summary, or the error's first line)."""
+    if kind == "cancelled":
+        return "cancelled"
+    if kind != "succeeded":
+        text = str(payload).strip()
+        return f"failed: {text.splitlines()[0] if text else 'error'}"
+    if not isinstance(payload, dict):
+        return "succeeded"
+    summary = payload.get("summary")
+    if isinstance(summary, str) and summary:
+        return f"succeeded: {summary}"
+    shown = {k: v for k, v in payload.items() if isinstance(v, int | float | str)}
+    return f"succeeded: {json.dumps(shown)}" if shown else "succeeded"

@@ -31,6 +31,7 @@ from pipeline.ingest.open import open_source
 from pipeline.ingest.run import IngestSummary, ingest_map, ingest_source
 from pipeline.ingest.source import SequenceSource
 from pipeline.io.arraystore import ArrayStore
+from pipeline.io.fence import check_fence
 from pipeline.io.formats.map_cloud import MapCloudSource
 from pipeline.io.layout import MAP_POINTS_KEY
 
@@ -200,6 +201,7 @@ def ingest_sequence(
             shutil.move(
                 str(final), str(sequences_dir / f".orphan-{sequence.id}-{uuid.uuid4().hex}")
             )
+        check_fence()
         staging.rename(final)
         sequence.storage_dir = str(final.relative_to(data_dir))
         session.add(sequence)
