@@ -151,8 +151,9 @@ def is_map_only(sequence: Sequence) -> bool:
 
 
 def require_frames(sequence: Sequence, *, command: str) -> None:
-    """InvalidInput, in one sentence, when ``command`` needs camera frames the sequence lacks."""
-    if is_map_only(sequence) or sequence.frame_count == 0:
+    """InvalidInput, in one sentence, when ``command`` needs camera frames and the sequence is a
+    map-only recording (other sequences are checked by the commands themselves)."""
+    if is_map_only(sequence):
         raise InvalidInput(
             f"{command} needs camera frames, and {sequence.name!r} is a map-only recording "
             "without them: cluster it, review it and export its trees with `arborist treemap`"
