@@ -54,7 +54,7 @@ def _cli(server: Server, *args: str) -> str:
     done = subprocess.run(
         [sys.executable, "-m", "app.cli.main", *args],
         cwd=REPO_ROOT,
-        env=_server_env(server.data_dir),
+        env=_server_env(server.data_dir, server.database_url),
         capture_output=True,
         text=True,
         timeout=COMMAND_TIMEOUT_S,
