@@ -22,11 +22,11 @@ from app.api.routes import (
     jobs,
     models,
     review,
-    review_view,
+    review_proxy,
     sequences,
     users,
 )
-from app.api.routes.review_view import LazyReviewHub, ReviewHubPort
+from app.api.routes.review_proxy import LazyReviewHub, ReviewHubPort
 from app.api.security import SecurityHeadersMiddleware, document_error_bodies
 from app.runtime import Runtime
 from app.services.auth import LoginThrottle
@@ -92,7 +92,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         window_s=resolved.login_window_s,
     )
     for module in (
-        health, auth, users, sequences, clusters, review, review_view, datasets, jobs, audit,
+        health, auth, users, sequences, clusters, review, review_proxy, datasets, jobs, audit,
         models, evaluations,
     ):  # fmt: skip
         app.include_router(module.router)

@@ -70,7 +70,7 @@ from pipeline.detectors.registry import load_detector as load_trained
 from pipeline.detectors.training import EpochMetrics, TrainConfig, train
 from pipeline.evaluation.range_bins import FramePair, RangeBinConfig, evaluate_frames
 from pipeline.evaluation.truth import frame_truth
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 
 #: The ``arborist`` command of this checkout (the interpreter running the benchmark, so that a
 #: copy of the repository on PYTHONPATH runs its own code).

@@ -98,7 +98,7 @@ def _sim_config(distinct: int, width: int, height: int, stride: int) -> Any:
 
 def build_repeated_folder(distinct: Path, target: Path, n: int) -> int:
     """An ``n``-frame folder at ``target`` hard-linking ``distinct``'s frames, poses repeated."""
-    from pipeline.io.sequence_folder import (
+    from pipeline.io.sequence.folder import (
         CALIBRATION_FILE,
         POINTCLOUD_DIR,
         POSES_FILE,
@@ -149,8 +149,8 @@ def setup(distinct_dir: Path, seq: Path, data_dir: Path, workers: int) -> dict[s
     from app.services.storage import sequence_store
     from app.settings import Settings
     from pipeline.executor import ProcessPoolExecutor
-    from pipeline.io.layout import MAP_COLORS_KEY, MAP_POINTS_KEY
-    from pipeline.io.sequence_folder import POINTCLOUD_DIR
+    from pipeline.io.sequence.folder import POINTCLOUD_DIR
+    from pipeline.store.layout import MAP_COLORS_KEY, MAP_POINTS_KEY
 
     figures: dict[str, Any] = {}
     runtime = Runtime.open(Settings(data_dir=data_dir, executor="local"))

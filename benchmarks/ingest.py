@@ -65,7 +65,7 @@ from benchmarks import (
     tree_bytes,
 )
 from benchmarks.simulate import frame_bytes_estimate, frames_that_fit, sim_config
-from pipeline.io.sequence_folder import (
+from pipeline.io.sequence.folder import (
     CALIBRATION_FILE,
     POINTCLOUD_DIR,
     POSES_FILE,

@@ -5,7 +5,7 @@ on a 40 m plot plus 34 random background stems, 1280 x 720, every fifth frame, d
 ``--layout random`` for a random plot), then runs the pipeline on it exactly as the app would
 with the DEFAULT parameters of its services -- ``FuseParams()``, ``ClusterParams()`` and
 ``LabelParams()`` converted to pipeline configurations as the services convert them -- and
-scores it against the simulator's ground truth (:mod:`pipeline.evaluation.plot`): recall over the
+scores it against the simulator's ground truth (:mod:`pipeline.evaluation.pipeline_run`): recall over the
 observable trees, false clusters, DBH errors and per-frame label errors per range bin.
 
 The acceptance targets: recall >= 0.97, false_rate <= 0.02, label_err_m_lt5 < 0.1 m: the 95th
@@ -37,7 +37,7 @@ from app.services.clustering import ClusterParams
 from app.services.labeling import LabelParams
 from app.services.mapping import FuseParams
 from benchmarks import emit, exit_cleanly_on_sigterm, log, machine_info, remove_scratch, scratch_dir
-from pipeline.evaluation.plot import QualityReport, evaluate_run, run_pipeline
+from pipeline.evaluation.pipeline_run import QualityReport, evaluate_run, run_pipeline
 from pipeline.labels import LabelConfig
 from pipeline.mapping.fusion import FusionConfig
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, build_scene, generate_sequence

@@ -44,7 +44,7 @@ import numpy.typing as npt
 from app.services.mapping import FuseParams, fusion_config
 from pipeline.ingest.open import open_source
 from pipeline.ingest.source import SequenceSource
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.mapping.fusion import fuse_frames
 from pipeline.mapping.refine import RefineConfig, refine_poses
 from pipeline.sim import (

@@ -10,7 +10,7 @@ Steps:
    528, cx = 633, cy = 373): a ground plane 1.2 m below the camera and ``--trees`` vertical
    cylinders (trunks, 0.1..0.5 m radius, 2..18 m away), depth from a disparity with 0.05 px of
    noise, no depth past 20 m (the ZED's default limit) or in the sky (~30 % NaN). Back-project
-   them with :func:`pipeline.io.depth.depth_to_points`, as ingest does: float32 ``(H, W, 3)``.
+   them with :func:`pipeline.io.formats.depth.depth_to_points`, as ingest does: float32 ``(H, W, 3)``.
 3. Load the old implementation (the ``pipeline/sparsify`` package at ``--old-rev``, read with
    ``git show`` into a temporary package ``sparsify_old``), so that old and new run in one process.
 4. Check, on every distinct frame, that the new :func:`pipeline.sparsify.sparsify` with the
@@ -83,8 +83,8 @@ from benchmarks import (  # noqa: E402
     machine_info,
     numba_start_seconds,
 )
-from pipeline.io.depth import depth_to_points  # noqa: E402
-from pipeline.io.sequence_records import Calibration  # noqa: E402
+from pipeline.io.formats.depth import depth_to_points  # noqa: E402
+from pipeline.io.sequence.records import Calibration  # noqa: E402
 from pipeline.sparsify import (  # noqa: E402
     EDGE_TOLERANCE_RAD,
     SparsifyConfig,

@@ -23,8 +23,9 @@ import viser
 from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
-from app.services import review_view, sequences, users
+from app.services import sequences, users
 from app.services.errors import NotFound
+from app.services.review import view as review_view
 from app.settings import Settings
 from labeler.panel import ViserClientView
 from labeler.scene import SequenceScene

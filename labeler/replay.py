@@ -27,8 +27,8 @@ from app.services.errors import InvalidInput
 from app.services.storage import sequence_store, storage_errors
 from labeler.layers import trunks_to_world
 from pipeline.geometry.transforms import apply
-from pipeline.io.frames import StoredFrames
-from pipeline.io.layout import POSES_KEY, POSES_REFINED_KEY
+from pipeline.store.frames import StoredFrames
+from pipeline.store.layout import POSES_KEY, POSES_REFINED_KEY
 from pipeline.types import FloatArray
 
 __all__ = [

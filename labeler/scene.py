@@ -6,7 +6,7 @@ recoloured and rebuilt in one message per change, so hundreds of clusters stay s
 trajectory. Per-client extras (selection, ground, full detail, drawing) are client-scoped nodes made
 by each :class:`labeler.session.ReviewSession`'s view.
 
-A watcher thread polls :func:`app.services.review_view.view_stamp` every ``viewer_poll_s`` seconds and,
+A watcher thread polls :func:`app.services.review.view.view_stamp` every ``viewer_poll_s`` seconds and,
 when anything committed changed it (another client, the REST API, a script), reloads the run's state,
 updates the shared nodes and tells every listener (the client sessions).
 """
@@ -23,7 +23,7 @@ import viser
 from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
-from app.services import review_view
+from app.services.review import view as review_view
 from app.settings import Settings
 from labeler.geometry import box_segments
 from labeler.state import (

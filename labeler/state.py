@@ -17,8 +17,9 @@ from sqlalchemy.engine import Engine
 
 from app.db.engine import session_scope
 from app.models import ClusterStatus, ReviewProgress
-from app.services import clustering, review, review_view
-from app.services.review_view import ViewStamp
+from app.services import clustering, review
+from app.services.review import view as review_view
+from app.services.review.view import ViewStamp
 from labeler.geometry import ViewFrame, voxel_downsample
 from pipeline.geometry.boxes import Box3D
 

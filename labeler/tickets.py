@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 TICKET_HEADER = "X-Arborist-Ticket"
 """Header carrying the single-use ticket on the upstream websocket handshake (the one definition:
-the proxy in ``app.api.routes.review_view`` imports it; this module imports nothing heavy)."""
+the proxy in ``app.api.routes.review_proxy`` imports it; this module imports nothing heavy)."""
 TICKET_TTL_S = 60.0
 
 

@@ -380,7 +380,7 @@ def label_sequence(
     load_frame : callable of int returning an array of shape (H, W, 3) or (N, 3)
         Loads frame ``k``'s camera-frame points (NaN = no depth). Runs in the executor's workers,
         so it must be picklable for a process pool (a module-level function or
-        :class:`pipeline.io.frames.StoredFrames`, its ``points`` method). Not called for a frame with no cluster within range.
+        :class:`pipeline.store.frames.StoredFrames`, its ``points`` method). Not called for a frame with no cluster within range.
     config : LabelConfig, default=LabelConfig()
     feet : mapping of int to array-like of shape (3,), optional
         World-frame feet of the clusters' trees: their boxes stand on them (:func:`frame_labels`).

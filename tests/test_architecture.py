@@ -154,8 +154,8 @@ def test_cycle_finder_finds_a_knot_and_only_it() -> None:
 
 def test_module_graph_sees_deferred_and_relative_imports() -> None:
     graph = _module_graph("pipeline")
-    assert "pipeline.io.atomic" in graph["pipeline.io.sequence_files"]
-    assert "pipeline.io.sequence_records" not in graph["pipeline.io.sequence_records"]
+    assert "pipeline.store.atomic" in graph["pipeline.io.sequence.files"]
+    assert "pipeline.io.sequence.records" not in graph["pipeline.io.sequence.records"]
     assert all(target.startswith("pipeline") for targets in graph.values() for target in targets)
 
 
@@ -176,4 +176,4 @@ def test_import_linter_contracts_hold() -> None:
         [exe, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300
     )
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "Contracts: 4 kept, 0 broken." in result.stdout
+    assert "Contracts: 5 kept, 0 broken." in result.stdout

@@ -1,4 +1,4 @@
-"""Tests for pipeline.io.arraystore: atomic, checksummed, lazily read numpy arrays."""
+"""Tests for pipeline.store.arraystore: atomic, checksummed, lazily read numpy arrays."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.io import arraystore
-from pipeline.io.arraystore import (
+from pipeline.store import arraystore
+from pipeline.store.arraystore import (
     ArrayInfo,
     ArrayIntegrityError,
     ArrayNotFoundError,

@@ -11,7 +11,7 @@ import pytest
 from pipeline.evaluation.truth import frame_truth, trees_in_camera, world_trees
 from pipeline.ingest.open import open_source
 from pipeline.ingest.run import ingest_source
-from pipeline.io.sequence_folder import (
+from pipeline.io.sequence.folder import (
     POSES_FILE,
     POSES_TRUE_FILE,
     TREES_FILE,

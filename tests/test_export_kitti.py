@@ -14,12 +14,17 @@ from pipeline.executor import ProcessPoolExecutor
 from pipeline.export import ExportConfig, ExportSequence, export_kitti, read_manifest
 from pipeline.export.render import DEPTH_RANGE_M, render_depth_image, render_depth_png
 from pipeline.geometry.boxes import Box3D, from_kitti
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.kitti import calib_from_intrinsics, read_calib_file, read_label_file, read_velodyne
-from pipeline.io.layout import frame_key
-from pipeline.io.sequence_records import Calibration
+from pipeline.io.formats.kitti import (
+    calib_from_intrinsics,
+    read_calib_file,
+    read_label_file,
+    read_velodyne,
+)
+from pipeline.io.sequence.records import Calibration
 from pipeline.labels import FrameLabel
 from pipeline.sparsify import SparsifyConfig
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import frame_key
 
 CALIB = Calibration(
     fx_px=500.0, fy_px=500.0, cx_px=320.0, cy_px=240.0,

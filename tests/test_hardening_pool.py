@@ -24,8 +24,8 @@ from app.services.errors import (
     TooManyAttempts,
 )
 from pipeline.executor import Executor, ProcessPoolExecutor, SerialExecutor
-from pipeline.io.arraystore import ArrayIntegrityError, ArrayNotFoundError, ArrayStore
-from pipeline.io.layout import frame_key
+from pipeline.store.arraystore import ArrayIntegrityError, ArrayNotFoundError, ArrayStore
+from pipeline.store.layout import frame_key
 from tests.support.folders import make_folder
 
 ERRORS: list[BaseException] = [

@@ -16,9 +16,9 @@ from app.models import AuditEvent, Frame, Sequence, SequenceStatus
 from app.runtime import Runtime
 from app.services import ingest as ingest_service
 from app.services.errors import Conflict, InvalidInput
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import POSES_KEY, TIMESTAMPS_KEY, frame_key
-from pipeline.io.sequence_folder import read_frame
+from pipeline.io.sequence.folder import read_frame
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import POSES_KEY, TIMESTAMPS_KEY, frame_key
 from tests.support.folders import make_folder
 
 

@@ -13,9 +13,9 @@ from app.runtime import Runtime
 from app.services import ingest as ingest_service
 from app.services.errors import InvalidInput
 from pipeline.ingest.open import detect_format
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import POSES_KEY, frame_key
-from pipeline.io.sequence_folder import write_poses
+from pipeline.io.sequence.folder import write_poses
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import POSES_KEY, frame_key
 from tests.test_io_depth import make_folder as make_depth_folder
 from tests.test_io_pointfiles import _poses, _write_o3d
 from tests.test_io_rosbag import _simple_bag

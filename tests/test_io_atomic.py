@@ -1,4 +1,4 @@
-"""``pipeline.io.atomic.write_atomic``: whole file or nothing, unique temporary names, fsync."""
+"""``pipeline.store.atomic.write_atomic``: whole file or nothing, unique temporary names, fsync."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from typing import BinaryIO
 
 import pytest
 
-from pipeline.io import atomic
-from pipeline.io.atomic import write_atomic
+from pipeline.store import atomic
+from pipeline.store.atomic import write_atomic
 
 
 def test_writes_bytes_and_creates_parents(tmp_path: Path) -> None:
@@ -131,7 +131,7 @@ def test_non_durable_write_is_atomic_without_fsync(tmp_path: Path, monkeypatch) 
     """``durable=False`` still replaces atomically (temp + rename) but never fsyncs."""
     import os
 
-    from pipeline.io.atomic import sync_tree, write_atomic
+    from pipeline.store.atomic import sync_tree, write_atomic
 
     calls: list[int] = []
     monkeypatch.setattr(os, "fsync", lambda fd: calls.append(fd))

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from pipeline.executor import SerialExecutor
-from pipeline.io.depth import (
+from pipeline.io.formats.depth import (
     compute_depth_frame,
     depth_to_points,
     open_depth_folder,
     read_depth_png,
 )
-from pipeline.io.sequence_folder import Calibration, write_calibration
+from pipeline.io.sequence.folder import Calibration, write_calibration
 
 W, H = 8, 6
 CAL = Calibration(

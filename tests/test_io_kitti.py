@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.geometry.boxes import CAM_TO_KITTI, Box3D, from_kitti, kitti_corners, project_box_2d
-from pipeline.io.kitti import (
+from pipeline.io.formats.kitti import (
     KittiCalib,
     KittiLabel,
     calib_from_intrinsics,

@@ -12,13 +12,13 @@ import open3d as o3d
 import pytest
 
 from pipeline.geometry.transforms import pose_matrix
-from pipeline.io.pointfiles import (
+from pipeline.io.formats.pointfiles import (
     PointFileFolderSource,
     natural_key,
     read_map_ply,
     read_point_file,
 )
-from pipeline.io.sequence_folder import write_poses
+from pipeline.io.sequence.folder import write_poses
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 PINE_PLOT = REALDATA / "forest" / "pine_plot.laz"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.geometry.transforms import check_transform
-from pipeline.io.poses import (
+from pipeline.io.formats.poses import (
     detect_pose_format,
     read_folder_poses,
     read_kitti_odometry,

@@ -15,7 +15,7 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from pipeline.geometry.transforms import pose_matrix
-from pipeline.io.rosbag import RosbagSource, decode_pointcloud2, list_topics
+from pipeline.io.formats.rosbag import RosbagSource, decode_pointcloud2, list_topics
 
 CLOUD = "sensor_msgs/msg/PointCloud2"
 POSE = "geometry_msgs/msg/PoseStamped"

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.executor import SerialExecutor
-from pipeline.io.sequence_folder import Calibration, write_calibration
-from pipeline.io.stereo import (
+from pipeline.io.formats.stereo import (
     StereoParams,
     compute_stereo_frame,
     disparity_sgbm,
@@ -21,6 +20,7 @@ from pipeline.io.stereo import (
     read_kitti_left_extrinsic,
     read_kitti_stereo_calib,
 )
+from pipeline.io.sequence.folder import Calibration, write_calibration
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 KITTI02 = REALDATA / "kitti_odometry_02"

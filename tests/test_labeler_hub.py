@@ -32,7 +32,7 @@ from labeler.state import STATUS_COLORS
 from labeler.tickets import TicketBook, TicketRejected
 from labeler.viser_internals import raw_connection
 from pipeline.geometry.boxes import axis_aligned_from_points
-from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
+from pipeline.store.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
 from tests.conftest import make_user
 from tests.support.asyncrun import run_coroutine
 from tests.support.review import ToyRun, toy_run

@@ -26,8 +26,8 @@ from labeler.replay import (
     tree_map_world,
 )
 from pipeline.detectors.base import TreeDetection, detections_to_array
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import POSES_KEY, detection_run_key, frame_key
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import POSES_KEY, detection_run_key, frame_key
 
 WORLD = ((9.0, 24.0, 0.30), (12.0, 26.0, 0.45))  # x, y, diameter (m)
 GROUND_Z = 0.0

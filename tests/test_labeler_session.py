@@ -20,7 +20,7 @@ from labeler.scene import GROUND_NODE, MAP_NODE, SequenceScene
 from labeler.session import STALE_TITLE, ReviewSession
 from labeler.view import NO_SELECTION, Actor, Mode, PanelState, option_id
 from pipeline.geometry.boxes import Box3D
-from pipeline.io.layout import clusterset_ground_key, clusterset_labels_key
+from pipeline.store.layout import clusterset_ground_key, clusterset_labels_key
 from tests.conftest import make_user
 from tests.support.review import (
     A_IDX,

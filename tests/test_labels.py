@@ -14,8 +14,6 @@ from app.runtime import Runtime
 from pipeline.executor import ProcessPoolExecutor, SerialExecutor
 from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.geometry.transforms import apply, invert
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.frames import StoredFrames
 from pipeline.labels import (
     FrameLabel,
     LabelConfig,
@@ -27,6 +25,8 @@ from pipeline.labels import (
     prepare_clusters,
 )
 from pipeline.sparsify import SparsifyConfig
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.frames import StoredFrames
 
 
 def trunk(x: float, y: float, z0: float = 0.0, height: float = 4.0) -> np.ndarray:
@@ -481,7 +481,7 @@ def _two_pass(store: ArrayStore, hulls: dict[int, np.ndarray], poses: np.ndarray
 
 def test_label_and_sparsify_equals_the_two_passes(tmp_path: Path) -> None:
     from pipeline.export.prepare import PinholeCamera, label_and_sparsify
-    from pipeline.io.layout import frame_key
+    from pipeline.store.layout import frame_key
 
     frame = back_projected(3)
     hulls = mixed_hulls(frame, 3)
@@ -540,7 +540,7 @@ def test_labels_job_with_sparsify_equals_the_two_stages(
     from app.services import jobs as job_service
     from app.services import labeling, review
     from app.services.storage import sequence_store
-    from pipeline.io.layout import frame_key, label_set_key
+    from pipeline.store.layout import frame_key, label_set_key
     from tests.support.pipeline import clustered, simulated_sequence
 
     sequence, _ = simulated_sequence(runtime, session, tmp_path)

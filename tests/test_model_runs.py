@@ -19,10 +19,10 @@ from app.services.errors import Conflict, InvalidInput
 from pipeline.detectors.base import DETECTION_COLUMNS
 from pipeline.export import ExportConfig, ExportSequence, export_kitti
 from pipeline.geometry.boxes import Box3D
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.kitti import read_label_file
-from pipeline.io.sequence_records import Calibration
+from pipeline.io.formats.kitti import read_label_file
+from pipeline.io.sequence.records import Calibration
 from pipeline.labels import FrameLabel
+from pipeline.store.arraystore import ArrayStore
 
 CALIB = Calibration(
     fx_px=200.0, fy_px=200.0, cx_px=160.0, cy_px=90.0,

@@ -15,8 +15,8 @@ from app.runtime import Runtime
 from app.services import clustering, exports, labeling, mapping, review
 from app.services.errors import Conflict, InvalidInput, PermissionDenied
 from app.services.storage import sequence_store
-from pipeline.io.kitti import read_label_file, read_velodyne
-from pipeline.io.layout import label_set_key
+from pipeline.io.formats.kitti import read_label_file, read_velodyne
+from pipeline.store.layout import label_set_key
 from tests.conftest import bearer
 from tests.support.pipeline import clustered, simulated_sequence
 
@@ -268,7 +268,7 @@ def test_cluster_api(client: TestClient, users: dict[Role, object], tmp_path: Pa
 def test_single_frame_baseline(runtime: Runtime, session: Session, tmp_path: Path) -> None:
     from app.services import detection
     from pipeline.detectors.base import DETECTION_COLUMNS
-    from pipeline.io.arraystore import ArrayStore
+    from pipeline.store.arraystore import ArrayStore
 
     sequence, _ = simulated_sequence(runtime, session, tmp_path)
     count = detection.run_baseline(

@@ -22,7 +22,7 @@ import pytest
 from app.services.clustering import ClusterParams
 from app.services.labeling import LabelParams
 from app.services.mapping import FuseParams
-from pipeline.evaluation.plot import QualityReport, evaluate_run, run_pipeline
+from pipeline.evaluation.pipeline_run import QualityReport, evaluate_run, run_pipeline
 from pipeline.labels import LabelConfig
 from pipeline.mapping.fusion import FusionConfig
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, build_scene, generate_sequence

@@ -17,9 +17,9 @@ from app.services import ingest, mapping
 from app.services.errors import InvalidInput
 from app.services.storage import sequence_store
 from pipeline.geometry.transforms import apply, invert
-from pipeline.io.layout import POSES_KEY, POSES_REFINED_KEY
 from pipeline.mapping.refine import RefineConfig, RefineResult, refine_poses
 from pipeline.sim import DriftConfig, generate_sequence
+from pipeline.store.layout import POSES_KEY, POSES_REFINED_KEY
 from tests.support.pipeline import SMALL_SIM
 
 N_FRAMES = 24

@@ -12,8 +12,9 @@ from sqlmodel import Session, select
 from app.db.engine import session_scope
 from app.models import AuditEvent, Cluster, ClusterSet, ClusterSource, ClusterStatus, Role
 from app.runtime import Runtime
-from app.services import review, review_labels
+from app.services import review
 from app.services.errors import Conflict, InvalidInput, PermissionDenied
+from app.services.review import labels as review_labels
 from app.services.storage import labels_key, labels_patch_key
 from pipeline.geometry.boxes import Box3D
 from tests.support.review import (

@@ -14,7 +14,7 @@ from app.models import ClusterStatus, Role, User
 from app.runtime import Runtime
 from app.services import clustering, labeling, review
 from app.services.errors import Conflict, InvalidInput
-from app.services.review_common import snapshot
+from app.services.review.common import snapshot
 from pipeline.geometry.boxes import Box3D
 from tests.conftest import make_user
 from tests.support.review import A_IDX, FREE_TREE, ToyRun, toy_run

@@ -1,4 +1,4 @@
-"""The review view's authenticated reverse proxy (app/api/routes/review_view.py).
+"""The review view's authenticated reverse proxy (app/api/routes/review_proxy.py).
 
 The upstream is a stub websocket + HTTP server (recording the handshake) or a real ``viser.ViserServer``,
 behind a stand-in hub with the ``labeler.hub.ReviewHub`` interface; the last test goes through the
@@ -23,7 +23,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from app.api.routes.review_view import TICKET_HEADER, LazyReviewHub
+from app.api.routes.review_proxy import TICKET_HEADER, LazyReviewHub
 from app.db.engine import session_scope
 from app.models import Role, User
 from app.services.errors import Conflict, NotFound

@@ -18,8 +18,8 @@ from app.services import tracking as tracking_service
 from app.services.errors import InvalidInput, NotFound
 from app.settings import get_settings
 from pipeline.cluster.seed import SeedConfig, clusters_from_tree_map
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAP_POINTS_KEY, clusterset_labels_key
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import MAP_POINTS_KEY, clusterset_labels_key
 from tests.test_tracking_service import WORLD, scripted
 
 ANGLES = np.deg2rad(np.arange(0, 360, 15))  # 24 per ring, the four axis directions among them

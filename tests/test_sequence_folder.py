@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.io.sequence_folder import (
+from pipeline.io.sequence.folder import (
     Calibration,
     Frame,
     TreeRecord,
@@ -361,7 +361,7 @@ def test_writers_validate(tmp_path: Path):
 
 
 def test_check_frame_file_reads_headers_only(tmp_path: Path) -> None:
-    from pipeline.io.sequence_files import check_frame_file
+    from pipeline.io.sequence.files import check_frame_file
 
     good = tmp_path / "good.npz"
     np.savez(good, points=np.zeros((4, 5, 3), np.float32), colors=np.zeros((4, 5, 3), np.uint8))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_erosion
 
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.sim import (
     CameraIntrinsics,
     FrameSimulator,

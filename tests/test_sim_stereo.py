@@ -13,8 +13,8 @@ import pytest
 from scipy.ndimage import binary_erosion
 
 from pipeline.ingest.open import open_source
-from pipeline.io.sequence_folder import read_sequence_folder
-from pipeline.io.stereo import StereoParams
+from pipeline.io.formats.stereo import StereoParams
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.sim import (
     CameraIntrinsics,
     HeightField,

@@ -196,7 +196,7 @@ def test_bad_arguments_raise() -> None:
 
 
 def camera_cloud(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-    """Back-project a depth map (H, W) like ``pipeline.io.depth`` does: float32, our frame."""
+    """Back-project a depth map (H, W) like ``pipeline.io.formats.depth`` does: float32, our frame."""
     d = np.asarray(depth, dtype=np.float32)
     h, w = d.shape
     a = (np.arange(w, dtype=np.float32) - np.float32(cx)) / np.float32(fx)

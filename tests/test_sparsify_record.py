@@ -21,8 +21,8 @@ from pipeline.export.sparsify_record import (
     sparsify_from_json,
     write_sparsify_record,
 )
-from pipeline.io.layout import frame_key
 from pipeline.sparsify import SparsifyConfig
+from pipeline.store.layout import frame_key
 from tests.support.pipeline import clustered, simulated_sequence
 
 

@@ -1,4 +1,4 @@
-"""Tests for pipeline.io.layout: key helpers, key rules and the frame layout checks."""
+"""Tests for pipeline.store.layout: key helpers, key rules and the frame layout checks."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import pipeline.io
-from pipeline.io import arraystore, layout
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import (
+from pipeline.store import arraystore, layout
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import (
     check_frame,
     clusterset_labels_key,
     frame_key,

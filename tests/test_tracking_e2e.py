@@ -12,7 +12,7 @@ from pipeline.baseline import BaselineConfig, detect_frame
 from pipeline.detectors.base import TreeDetection
 from pipeline.evaluation.report import build_report, write_report
 from pipeline.evaluation.truth import frame_truth, world_trees
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence
 from pipeline.tracking import FieldOfView, TrackerConfig, track_sequence, write_tree_map_csv
 

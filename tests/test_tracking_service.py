@@ -14,8 +14,8 @@ from app.runtime import Runtime
 from app.services import tracking as tracking_service
 from app.services.errors import InvalidInput
 from pipeline.detectors.base import TreeDetection, detections_to_array
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import POSES_KEY, detection_run_key
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import POSES_KEY, detection_run_key
 
 #: Two trees in the world (x, y, diameter), metres; the camera walks along +x from the origin.
 WORLD = ((6.0, 1.0, 0.30), (8.0, -1.5, 0.45))

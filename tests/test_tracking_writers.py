@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.geometry.boxes import Box3D, from_kitti
-from pipeline.io.kitti import calib_from_intrinsics, parse_label_line
+from pipeline.io.formats.kitti import calib_from_intrinsics, parse_label_line
 from pipeline.tracking import (
     FieldOfView,
     TrackerConfig,

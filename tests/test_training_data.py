@@ -25,10 +25,10 @@ from pipeline.detectors.training import (
 )
 from pipeline.export import ExportConfig, ExportSequence, export_kitti
 from pipeline.geometry.boxes import Box3D
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.sequence_records import Calibration
+from pipeline.io.sequence.records import Calibration
 from pipeline.labels import FrameLabel
 from pipeline.sparsify import SparsifyConfig
+from pipeline.store.arraystore import ArrayStore
 
 CALIB = Calibration(
     fx_px=528.0, fy_px=528.0, cx_px=633.0, cy_px=373.0,

@@ -17,11 +17,12 @@ BOX_COLUMNS = ("box_cx", "box_cy", "box_cz", "box_dx", "box_dy", "box_dz", "box_
 """A cluster row's box columns, in :class:`~pipeline.geometry.boxes.Box3D` field order."""
 
 
-def box_columns(box: Box3D) -> dict[str, float]:
-    """The box columns of a cluster row holding ``box`` (world frame, metres, radians).
+def box_columns(box: Box3D) -> dict[str, Any]:
+    """The box columns of a cluster row holding ``box`` (world frame, metres, radians; floats).
 
-    ``Cluster(**box_columns(box), ...)`` creates a row with the box; :meth:`Cluster.set_box`
-    changes one; :attr:`Cluster.box3d` reads it back. The one row <-> box mapping.
+    ``Cluster(**box_columns(box), ...)`` creates a row with the box (the values are typed ``Any``
+    so that the other keyword arguments keep their own types); :meth:`Cluster.set_box` changes
+    one; :attr:`Cluster.box3d` reads it back. The one row <-> box mapping.
     """
     values = (box.x, box.y, box.z, box.dx, box.dy, box.dz, box.yaw)
     return dict(zip(BOX_COLUMNS, values, strict=True))

@@ -1,7 +1,7 @@
 """The learning half's records: trained detectors, detection runs, tracking runs, evaluations.
 
 Arrays (detections, tracks, tree maps) live in the sequence's array store under the keys of
-:mod:`pipeline.io.layout`; checkpoints under ``<data_dir>/models/<name>/``; evaluation reports
+:mod:`pipeline.store.layout`; checkpoints under ``<data_dir>/models/<name>/``; evaluation reports
 (JSON, CSV, PNG) under ``<data_dir>/evaluations/<id>/``. Paths here are relative to the data dir.
 """
 

@@ -24,20 +24,21 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
 from app.models import Cluster, ClusterSet, ClusterSource, ClusterStatus, Sequence, TrackRun
+from app.models.cluster import box_columns
 from app.services import audit
 from app.services.errors import InvalidInput, NotFound
 from app.services.sequences import get_sequence
 from app.services.storage import sequence_store, storage_errors
+from pipeline.cluster.carry import plan_carry_over, redrawn_points
 from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map, remove_ground
 from pipeline.cluster.seed import SeedConfig, SeededTree, clusters_from_tree_map
-from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
+from pipeline.geometry.boxes import axis_aligned_from_points
 from pipeline.ground.ransac import RansacConfig
 from pipeline.ground.terrain import TerrainConfig
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
 
 REVIEWED = (ClusterStatus.accepted, ClusterStatus.deleted)
-MATCH_MIN_OVERLAP = 0.3
 
 
 class ClusterParams(BaseModel):
@@ -208,33 +209,22 @@ def _store_run(
 
 def _row(cluster_set_id: int, label: int, summary: Any, result: ClusteringResult) -> Cluster:
     g = summary.geometry
-    box = g.box
     status = ClusterStatus.candidate if summary.is_candidate else ClusterStatus.proposed
-    return Cluster(
+    row = Cluster(
         cluster_set_id=cluster_set_id,
         label=label,
         status=status,
         run_status=status,
         source=ClusterSource.auto,
-        box_cx=box.x, box_cy=box.y, box_cz=box.z,
-        box_dx=box.dx, box_dy=box.dy, box_dz=box.dz, box_yaw=box.yaw,
+        **box_columns(g.box),
         point_count=summary.point_count,
         diameter_m=g.dbh_m,
         height_m=g.height_m,
         trunk_x_m=None if g.trunk_xy is None else float(g.trunk_xy[0]),
         trunk_y_m=None if g.trunk_xy is None else float(g.trunk_xy[1]),
         base_z_m=g.base_z_m,
-    )  # fmt: skip
-
-
-def footprint_overlap(a: Box3D, b: Box3D) -> float:
-    """Overlap of two upright boxes' x-y footprints, relative to the smaller footprint (0..1)."""
-    ax0, ax1, ay0, ay1 = a.x - a.dx / 2, a.x + a.dx / 2, a.y - a.dy / 2, a.y + a.dy / 2
-    bx0, bx1, by0, by1 = b.x - b.dx / 2, b.x + b.dx / 2, b.y - b.dy / 2, b.y + b.dy / 2
-    w = max(0.0, min(ax1, bx1) - max(ax0, bx0))
-    h = max(0.0, min(ay1, by1) - max(ay0, by0))
-    smaller = min(a.dx * a.dy, b.dx * b.dy)
-    return (w * h) / smaller if smaller > 0 else 0.0
+    )
+    return row
 
 
 def _carry_over(
@@ -246,7 +236,12 @@ def _carry_over(
     ground: npt.NDArray[np.bool_],
     cluster_set_id: int,
 ) -> dict[str, int]:
-    """Copy review decisions of ``previous`` onto ``rows`` (in place); re-create drawn clusters."""
+    """Copy review decisions of ``previous`` onto ``rows`` (in place); re-create drawn clusters.
+
+    Plan (:func:`pipeline.cluster.carry.plan_carry_over`), then apply: matched rows inherit the
+    decision; unmatched hand-drawn clusters are redrawn from the new map (appended to ``rows``,
+    their points labelled in ``labels``).
+    """
     counts = {"carried": 0, "redrawn": 0, "unmatched": 0}
     if previous is None or previous.id is None:
         return counts
@@ -254,30 +249,25 @@ def _carry_over(
         c for c in list_clusters(session, cluster_set_id=previous.id)
         if (c.status in REVIEWED or c.source == ClusterSource.manual) and c.point_count > 0
     ]  # fmt: skip
-    taken: set[int] = set()
+    plan = plan_carry_over(
+        [o.box3d for o in old],
+        [r.box3d for r in rows],
+        new_is_manual=[r.source == ClusterSource.manual for r in rows],
+    )
+    for o, i in plan.matches:
+        _inherit(rows[i], old[o])
+    counts["carried"] = len(plan.matches)
     next_label = len(rows)
-    for o in old:
-        best, best_overlap = None, MATCH_MIN_OVERLAP
-        for i, r in enumerate(rows):
-            if i in taken or r.source == ClusterSource.manual:
-                continue
-            overlap = footprint_overlap(o.box3d, r.box3d)
-            if overlap >= best_overlap:
-                best, best_overlap = i, overlap
-        if best is not None:
-            taken.add(best)
-            _inherit(rows[best], o)
-            counts["carried"] += 1
-        elif o.source == ClusterSource.manual:
-            row = _redraw(o, points, labels, ground, cluster_set_id, next_label)
-            if row is None:
-                counts["unmatched"] += 1
-                continue
-            rows.append(row)
-            next_label += 1
-            counts["redrawn"] += 1
-        else:
+    for o in plan.unmatched:
+        row = None
+        if old[o].source == ClusterSource.manual:
+            row = _redraw(old[o], points, labels, ground, cluster_set_id, next_label)
+        if row is None:
             counts["unmatched"] += 1
+            continue
+        rows.append(row)
+        next_label += 1
+        counts["redrawn"] += 1
     return counts
 
 
@@ -297,7 +287,7 @@ def _redraw(
     cluster_set_id: int,
     label: int,
 ) -> Cluster | None:
-    inside = old.box3d.contains(points) & ~ground & (labels < 0)
+    inside = redrawn_points(old.box3d, points, labels, ground)
     if not np.any(inside):
         return None
     labels[inside] = label
@@ -307,12 +297,11 @@ def _redraw(
         label=label,
         status=old.status,
         source=ClusterSource.manual,
-        box_cx=box.x, box_cy=box.y, box_cz=box.z,
-        box_dx=box.dx, box_dy=box.dy, box_dz=box.dz, box_yaw=box.yaw,
+        **box_columns(box),
         point_count=int(inside.sum()),
         diameter_m=old.diameter_m,
         height_m=box.dz,
-    )  # fmt: skip
+    )
     _inherit(row, old)
     return row
 
@@ -464,18 +453,18 @@ def cluster_from_tree_map(
 
 def _seeded_row(cluster_set_id: int, tree: SeededTree, row: Any, base_z_m: float) -> Cluster:
     box = tree.box
-    return Cluster(
+    cluster = Cluster(
         cluster_set_id=cluster_set_id,
         label=tree.label,
         status=ClusterStatus.proposed,
         run_status=ClusterStatus.proposed,
         source=ClusterSource.model,
-        box_cx=box.x, box_cy=box.y, box_cz=box.z,
-        box_dx=box.dx, box_dy=box.dy, box_dz=box.dz, box_yaw=box.yaw,
+        **box_columns(box),
         point_count=tree.point_count,
         diameter_m=float(row[3]),
         height_m=box.dz,
         trunk_x_m=float(row[1]),
         trunk_y_m=float(row[2]),
         base_z_m=base_z_m,
-    )  # fmt: skip
+    )
+    return cluster

@@ -32,9 +32,9 @@ from pipeline.detectors.base import (
 )
 from pipeline.executor import Executor
 from pipeline.ground.ransac import RansacConfig
-from pipeline.io.frames import StoredFrames
-from pipeline.io.kitti import calib_from_intrinsics, label_from_box, write_label_file
-from pipeline.io.layout import detection_run_key
+from pipeline.io.formats.kitti import calib_from_intrinsics, label_from_box, write_label_file
+from pipeline.store.frames import StoredFrames
+from pipeline.store.layout import detection_run_key
 
 BASELINE = "baseline"
 _RANGE_RE = re.compile(r"^\s*(-?\d*)\s*(?::\s*(-?\d*)\s*(?::\s*(-?\d*)\s*)?)?$")
@@ -287,7 +287,7 @@ def write_kitti_results(
 ) -> list[Path]:
     """``out_dir/NNNNNN.txt`` per processed frame: KITTI result lines (score as 16th field).
 
-    Boxes go through :func:`pipeline.io.kitti.label_from_box` with the sequence's calibration,
+    Boxes go through :func:`pipeline.io.formats.kitti.label_from_box` with the sequence's calibration,
     as the export's labels do (a box whose 2-D box misses the image is left out, as there).
     """
     c = sequence_calibration(sequence)

@@ -31,8 +31,8 @@ from app.services.storage import ProgressCallback, sequence_store, storage_error
 from pipeline.detectors.base import TreeDetection
 from pipeline.evaluation.truth import FrameTruth, TruthTrees
 from pipeline.executor import Executor
-from pipeline.io.layout import label_set_key
 from pipeline.labels import labels_from_array
+from pipeline.store.layout import label_set_key
 
 if TYPE_CHECKING:
     from pipeline.tracking import TrackingResult

@@ -21,9 +21,9 @@ from pipeline.executor import Executor
 from pipeline.export.kitti_export import ExportSequence, export_kitti
 from pipeline.export.manifest import ExportConfig
 from pipeline.export.sparsify_record import read_sparsify_record
-from pipeline.io.layout import label_set_key
-from pipeline.io.sequence_records import Calibration
+from pipeline.io.sequence.records import Calibration
 from pipeline.labels import labels_from_array
+from pipeline.store.layout import label_set_key
 
 IMAGE_DIRS = ("left", "image_2")
 NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"

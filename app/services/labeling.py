@@ -14,7 +14,7 @@ from app.models import Cluster, ClusterStatus, LabelSet, Sequence, utcnow
 from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import InvalidInput, NotFound
-from app.services.review_labels import load_run
+from app.services.review.labels import load_run
 from app.services.sequences import get_sequence
 from app.services.storage import (
     ProgressCallback,
@@ -25,9 +25,6 @@ from app.services.storage import (
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.export.prepare import PinholeCamera, label_and_sparsify
 from pipeline.export.sparsify_record import clear_sparsify_record, write_sparsify_record
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.frames import StoredFrames
-from pipeline.io.layout import MAP_POINTS_KEY, POSES_KEY, label_set_key
 from pipeline.labels import (
     FrameLabel,
     LabelConfig,
@@ -36,6 +33,9 @@ from pipeline.labels import (
     prepare_clusters,
 )
 from pipeline.sparsify import SparsifyConfig, StoredFrameSparsifier
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.frames import StoredFrames
+from pipeline.store.layout import MAP_POINTS_KEY, POSES_KEY, label_set_key
 
 
 class LabelParams(BaseModel):

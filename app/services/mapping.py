@@ -15,11 +15,11 @@ from app.services.errors import InvalidInput
 from app.services.sequences import get_sequence
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
-from pipeline.io.frames import StoredFrames
-from pipeline.io.layout import MAP_COLORS_KEY, MAP_POINTS_KEY, POSES_KEY, POSES_REFINED_KEY
-from pipeline.io.pointfiles import read_map_ply
+from pipeline.io.formats.pointfiles import read_map_ply
 from pipeline.mapping.fusion import FusionConfig, fuse_frames
 from pipeline.mapping.refine import RefineConfig, refine_poses
+from pipeline.store.frames import StoredFrames
+from pipeline.store.layout import MAP_COLORS_KEY, MAP_POINTS_KEY, POSES_KEY, POSES_REFINED_KEY
 
 MAP_FILES = ("map.ply", "map.obj")
 

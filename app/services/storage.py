@@ -13,8 +13,8 @@ from pathlib import Path
 
 from app.models import ClusterSet, Sequence
 from app.services.errors import InvalidInput, StorageCorrupt
-from pipeline.io.arraystore import ArrayIntegrityError, ArrayNotFoundError, ArrayStore
-from pipeline.io.layout import clusterset_labels_key
+from pipeline.store.arraystore import ArrayIntegrityError, ArrayNotFoundError, ArrayStore
+from pipeline.store.layout import clusterset_labels_key
 
 ProgressCallback = Callable[[int, int], None]
 

@@ -28,8 +28,8 @@ from app.services.exports import _calibration as sequence_calibration
 from app.services.sequences import get_sequence
 from app.services.storage import ProgressCallback, sequence_store, storage_errors
 from pipeline.executor import Executor
-from pipeline.io.kitti import calib_from_intrinsics
-from pipeline.io.layout import POSES_KEY, POSES_REFINED_KEY, track_run_key
+from pipeline.io.formats.kitti import calib_from_intrinsics
+from pipeline.store.layout import POSES_KEY, POSES_REFINED_KEY, track_run_key
 
 if TYPE_CHECKING:
     from pipeline.tracking import TrackerConfig, TrackingResult

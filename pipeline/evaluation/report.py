@@ -50,7 +50,7 @@ from pipeline.evaluation.tracking_metrics import (
 )
 from pipeline.evaluation.tree_map_eval import TreeMapEvaluation, evaluate_tree_map
 from pipeline.evaluation.truth import FrameTruth, TruthTrees
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 from pipeline.tracking.sequence import TrackingResult
 from pipeline.tracking.tree_map import TreeMap
 

@@ -2,10 +2,10 @@
 
 Two sources hold the same ground truth:
 
-* a **sequence folder** written by the simulator (:mod:`pipeline.io.sequence_folder`):
+* a **sequence folder** written by the simulator (:mod:`pipeline.io.sequence.folder`):
   ``ground_truth/trees.csv``, ``ground_truth/poses_true.txt`` and frames whose ``instance`` and
   ``semantic`` arrays label every pixel;
-* an **ingested store** (:mod:`pipeline.ingest.run`, layout :mod:`pipeline.io.layout`): ingest
+* an **ingested store** (:mod:`pipeline.ingest.run`, layout :mod:`pipeline.store.layout`): ingest
   copies the two ground-truth files and stores the frames' points (and colours) only, **not**
   their per-pixel labels.
 
@@ -49,19 +49,19 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.frames import StoredFrames
-from pipeline.io.layout import POSES_KEY
-from pipeline.io.sequence_files import (
+from pipeline.io.sequence.files import (
     CALIBRATION_FILE,
     POSES_TRUE_FILE,
     TREES_FILE,
     read_poses,
     read_trees_csv,
 )
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.sim.primitives import SurfaceClass
 from pipeline.sim.scene import BREAST_HEIGHT_M
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.frames import StoredFrames
+from pipeline.store.layout import POSES_KEY
 
 __all__ = ["FrameTruth", "TruthMethod", "TruthTrees", "frame_truth", "world_trees"]
 

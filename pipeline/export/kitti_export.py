@@ -4,9 +4,9 @@ Layout of ``out_dir``::
 
     training/velodyne/NNNNNN.bin   sparse frame, float32 x y z intensity, our camera frame
                                    (x forward, y left, z up = KITTI's velodyne axes)
-    training/label_2/NNNNNN.txt    one line per box, pipeline.io.kitti.label_from_box (ry = 0:
+    training/label_2/NNNNNN.txt    one line per box, pipeline.io.formats.kitti.label_from_box (ry = 0:
                                    an upright trunk has no heading)
-    training/calib/NNNNNN.txt      pipeline.io.kitti.calib_from_intrinsics of the sequence
+    training/calib/NNNNNN.txt      pipeline.io.formats.kitti.calib_from_intrinsics of the sequence
     training/image_2/NNNNNN.png    every frame: a copy of the left image when the sequence has
                                    one (its size must be the calibration's), else a depth
                                    rendering of the scan (pipeline.export.render)
@@ -53,19 +53,19 @@ from pipeline.export.manifest import (
     val_sequence_names,
 )
 from pipeline.export.render import png_size, render_depth_png
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.atomic import fsync_dir, sync_tree, write_atomic
-from pipeline.io.kitti import (
+from pipeline.io.formats.kitti import (
     calib_from_intrinsics,
     label_from_box,
     write_calib_file,
     write_label_file,
     write_velodyne,
 )
-from pipeline.io.layout import MAX_FRAME_INDEX, frame_key
-from pipeline.io.sequence_records import Calibration
+from pipeline.io.sequence.records import Calibration
 from pipeline.labels import FrameLabel
 from pipeline.sparsify import SparsifyConfig
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.atomic import fsync_dir, sync_tree, write_atomic
+from pipeline.store.layout import MAX_FRAME_INDEX, frame_key
 
 __all__ = [
     "MANIFEST_VERSION",
@@ -87,7 +87,7 @@ class ExportSequence:
     name : str
         Unique name (no whitespace), e.g. the sequence's name in the app.
     store_root : Path
-        Root of the sequence's :class:`~pipeline.io.arraystore.ArrayStore`; must hold
+        Root of the sequence's :class:`~pipeline.store.arraystore.ArrayStore`; must hold
         ``sparse/NNNNNN.points`` for every exported frame (sparsify first).
     calibration : Calibration
         Rectified left-camera intrinsics (px), image size (px) and stereo baseline (m).

@@ -32,8 +32,6 @@ import numpy.typing as npt
 
 from pipeline.executor import Executor, ProgressCallback, SerialExecutor
 from pipeline.geometry.transforms import check_transform
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import frame_key
 from pipeline.labels import (
     FrameLabel,
     LabelConfig,
@@ -42,6 +40,8 @@ from pipeline.labels import (
     frame_labels,
 )
 from pipeline.sparsify import SparsifyConfig, sparsify
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import frame_key
 
 __all__ = [
     "CHUNK_FRAMES",
@@ -184,7 +184,7 @@ def label_and_sparsify(
     Parameters
     ----------
     store_root : str
-        Root of the sequence's :class:`~pipeline.io.arraystore.ArrayStore`; frame ``k`` is
+        Root of the sequence's :class:`~pipeline.store.arraystore.ArrayStore`; frame ``k`` is
         ``frames/NNNNNN.points`` (and its colours, when stored, the sparse intensity).
     hulls : mapping of int to array-like of shape (M_i, 3)
         World-frame hull vertices per cluster id (:func:`pipeline.labels.prepare_clusters`).
@@ -212,7 +212,7 @@ def label_and_sparsify(
     ------
     ValueError
         Bad poses, hulls or intrinsics (before any frame is read), or a frame that fails its checks
-        (:class:`~pipeline.io.records.ArrayIntegrityError`); ``FileNotFoundError`` for a missing
+        (:class:`~pipeline.store.records.ArrayIntegrityError`); ``FileNotFoundError`` for a missing
         frame. Sparse scans of the frames done before the error stay written.
     """
     label_config = LabelConfig() if label_config is None else label_config

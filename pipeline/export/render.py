@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.io.sequence_records import Calibration
+from pipeline.io.sequence.records import Calibration
 
 __all__ = ["DEPTH_RANGE_M", "MIN_DEPTH_M", "png_size", "render_depth_image", "render_depth_png"]
 

@@ -16,8 +16,8 @@ from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
-from pipeline.io.atomic import write_atomic
 from pipeline.sparsify import SparsifyConfig
+from pipeline.store.atomic import write_atomic
 
 __all__ = [
     "SPARSIFY_RECORD_PATH",

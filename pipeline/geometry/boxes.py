@@ -105,6 +105,19 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
+def footprint_overlap(a: Box3D, b: Box3D) -> float:
+    """Overlap of two upright boxes' x-y footprints, relative to the smaller footprint (0..1).
+
+    The yaw is ignored (both footprints taken axis-aligned); 0 when either footprint is empty.
+    """
+    ax0, ax1, ay0, ay1 = a.x - a.dx / 2, a.x + a.dx / 2, a.y - a.dy / 2, a.y + a.dy / 2
+    bx0, bx1, by0, by1 = b.x - b.dx / 2, b.x + b.dx / 2, b.y - b.dy / 2, b.y + b.dy / 2
+    w = max(0.0, min(ax1, bx1) - max(ax0, bx0))
+    h = max(0.0, min(ay1, by1) - max(ay0, by0))
+    smaller = min(a.dx * a.dy, b.dx * b.dy)
+    return (w * h) / smaller if smaller > 0 else 0.0
+
+
 def axis_aligned_from_points(points: npt.ArrayLike) -> Box3D:
     """The tightest axis-aligned box (yaw 0) around (N, 3) points; NaN rows are ignored."""
     pts = np.asarray(points, dtype=np.float64)

@@ -12,8 +12,8 @@ import numpy.typing as npt
 
 from pipeline.ingest.limits import IngestLimits, check_frame_headers
 from pipeline.ingest.source import Calibration, Frame, SequenceSource
-from pipeline.io.sequence_files import check_frame_file
-from pipeline.io.sequence_folder import (
+from pipeline.io.sequence.files import check_frame_file
+from pipeline.io.sequence.folder import (
     CALIBRATION_FILE,
     POINTCLOUD_DIR,
     SequenceFolder,
@@ -121,7 +121,7 @@ def _open_folder(p: Path, limits: IngestLimits, **options: Any) -> SequenceSourc
 
 
 def _open_stereo(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
-    from pipeline.io.stereo import StereoParams, open_stereo_folder
+    from pipeline.io.formats.stereo import StereoParams, open_stereo_folder
 
     sgbm = options.pop("sgbm", None)
     params = StereoParams(**sgbm) if isinstance(sgbm, Mapping) else None
@@ -129,20 +129,20 @@ def _open_stereo(p: Path, limits: IngestLimits, **options: Any) -> SequenceSourc
 
 
 def _open_depth(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
-    from pipeline.io.depth import open_depth_folder
+    from pipeline.io.formats.depth import open_depth_folder
 
     return open_depth_folder(p, **options)
 
 
 def _open_pointfiles(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
-    from pipeline.io.pointfiles import PointFileFolderSource
+    from pipeline.io.formats.pointfiles import PointFileFolderSource
 
     poses = options.pop("poses_path", None)
     return PointFileFolderSource(p, poses_path=Path(poses) if poses else None)
 
 
 def _open_rosbag(p: Path, limits: IngestLimits, **options: Any) -> SequenceSource:
-    from pipeline.io.rosbag import RosbagSource
+    from pipeline.io.formats.rosbag import RosbagSource
 
     return RosbagSource(p, **options)
 
@@ -181,7 +181,7 @@ def open_source(
         One of :data:`FORMATS`, or ``"auto"``.
     options : mapping, optional
         Format options: ``stereo``: ``pose_convention`` (camera/optical), ``rate_hz``, ``sgbm``
-        (a mapping of :class:`~pipeline.io.stereo.StereoParams` fields); ``depth``: ``depth_scale``,
+        (a mapping of :class:`~pipeline.io.formats.stereo.StereoParams` fields); ``depth``: ``depth_scale``,
         ``max_depth_m``, ``poses_file``, ``pose_convention``, ``rate_hz``; ``pointfiles``:
         ``poses_path``; ``rosbag``: ``cloud_topic``, ``pose_topic``, ``frame_id``,
         ``max_time_gap_s``.

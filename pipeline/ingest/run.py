@@ -13,8 +13,8 @@ import numpy as np
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.source import SequenceSource
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAX_FRAME_INDEX, POSES_KEY, TIMESTAMPS_KEY
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import MAX_FRAME_INDEX, POSES_KEY, TIMESTAMPS_KEY
 
 ProgressCallback = Callable[[int, int], None]
 

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.geometry.boxes import CAM_TO_KITTI
-from pipeline.io.sequence_folder import Calibration, Frame
+from pipeline.io.sequence.folder import Calibration, Frame
 
 __all__ = [
     "Calibration",

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.io.sequence_folder import Calibration
+from pipeline.io.sequence.folder import Calibration
 
 
 @dataclass(frozen=True)

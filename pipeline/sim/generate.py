@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.io.atomic import write_atomic
-from pipeline.io.sequence_folder import (
+from pipeline.io.formats.stereo import StereoParams
+from pipeline.io.sequence.folder import (
     POINTCLOUD_DIR,
     POSES_FILE,
     POSES_TRUE_FILE,
@@ -41,7 +41,6 @@ from pipeline.io.sequence_folder import (
     write_poses,
     write_trees_csv,
 )
-from pipeline.io.stereo import StereoParams
 from pipeline.sim.camera import CameraIntrinsics
 from pipeline.sim.drift import DriftConfig, drifted_poses
 from pipeline.sim.noise import StereoNoiseConfig
@@ -55,6 +54,7 @@ from pipeline.sim.stereo_render import (
     default_stereo_params,
 )
 from pipeline.sim.trajectory import Trajectory, TrajectoryConfig, max_frames, walk_trajectory
+from pipeline.store.atomic import write_atomic
 
 ProgressCallback = Callable[[int, int], None]
 SensorKind = Literal["analytic", "stereo"]

@@ -15,7 +15,7 @@ import numpy.typing as npt
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
-from pipeline.io.sequence_folder import TreeRecord
+from pipeline.io.sequence.folder import TreeRecord
 from pipeline.sim.ground import HeightField, random_height_field
 from pipeline.sim.primitives import ConeSet, EllipsoidSet, SurfaceClass
 from pipeline.sim.scene_config import SceneConfig

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.io.sequence_folder import Frame
+from pipeline.io.sequence.folder import Frame
 from pipeline.sim.camera import CameraIntrinsics, pixel_rays
 from pipeline.sim.noise import StereoNoiseConfig, apply_stereo_noise
 from pipeline.sim.raycast import RayCaster

@@ -7,7 +7,7 @@ point (:mod:`pipeline.sim.texture`: bark, foliage, leaf litter; a smooth sky gra
 nothing is hit), so both views see the same surface pattern. Shading is Lambert with a fixed
 sun plus ambient (no shadows); Gaussian image noise is drawn independently for each view.
 
-Depth then comes from :func:`~pipeline.io.stereo.disparity_sgbm` on the pair, so the points
+Depth then comes from :func:`~pipeline.io.formats.stereo.disparity_sgbm` on the pair, so the points
 carry genuine matching artefacts: edges smeared into the background, holes, pixel locking and
 noise growing with range. A texture confidence filter (as in stereo camera SDKs) removes the
 disparities that semi-global matching propagates into textureless regions such as the sky.
@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.io.sequence_folder import Frame
-from pipeline.io.stereo import StereoParams, disparity_sgbm, disparity_to_points
+from pipeline.io.formats.stereo import StereoParams, disparity_sgbm, disparity_to_points
+from pipeline.io.sequence.folder import Frame
 from pipeline.sim.camera import CameraIntrinsics, pixel_rays
 from pipeline.sim.raycast import RayCaster, RayHits
 from pipeline.sim.scene import Scene
@@ -100,7 +100,7 @@ def default_stereo_params(
 
     ``num_disparities`` is ``fx * baseline / min_depth_m`` rounded up to a multiple of 16
     (128 at 1280 x 720, 32 at 320 x 180), at most half the image width; other fields are the
-    :class:`~pipeline.io.stereo.StereoParams` defaults.
+    :class:`~pipeline.io.formats.stereo.StereoParams` defaults.
     """
     if not (math.isfinite(min_depth_m) and min_depth_m > 0):
         raise ValueError(f"min_depth_m must be > 0, got {min_depth_m!r}")

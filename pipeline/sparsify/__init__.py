@@ -30,7 +30,7 @@ point with a range must lie within :data:`RAY_TOLERANCE_RAD` of its pixel's ray,
 in azimuth, and at least 16 of them must have a range (unless the grid is the whole cloud).
 Otherwise, and for unorganized, non-float32 or partly calibrated clouds, the general path runs.
 The check is a sample: an organized cloud given with intrinsics is taken to be a depth map
-back-projected through them (as ``pipeline.io.depth`` and the ZED SDK do); pass no principal point
+back-projected through them (as ``pipeline.io.formats.depth`` and the ZED SDK do); pass no principal point
 for anything else.
 """
 
@@ -234,8 +234,8 @@ class StoredFrameSparsifier:
     fy_px: float | None = None
 
     def __call__(self, index: int) -> int:
-        from pipeline.io.arraystore import ArrayStore
-        from pipeline.io.layout import frame_key
+        from pipeline.store.arraystore import ArrayStore
+        from pipeline.store.layout import frame_key
 
         store = ArrayStore(self.store_root)
         points = np.asarray(store.read(frame_key("frames", index, "points")))

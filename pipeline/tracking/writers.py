@@ -1,6 +1,6 @@
 """Files of a tracking run: the tree map as CSV, GeoJSON and PLY, the tracks as KITTI tracking.
 
-Every file is written atomically (:func:`pipeline.io.atomic.write_atomic`): a reader sees the old
+Every file is written atomically (:func:`pipeline.store.atomic.write_atomic`): a reader sees the old
 file or the complete new one. Coordinates are metres in the sequence's world frame (tree map) or
 in each frame's camera frame (KITTI tracking, through :mod:`pipeline.geometry.boxes`).
 """
@@ -11,8 +11,8 @@ import json
 from pathlib import Path
 
 from pipeline.geometry.boxes import to_kitti_upright
-from pipeline.io.atomic import write_atomic
-from pipeline.io.kitti import KittiCalib, KittiLabel, format_label_line, label_from_box
+from pipeline.io.formats.kitti import KittiCalib, KittiLabel, format_label_line, label_from_box
+from pipeline.store.atomic import write_atomic
 from pipeline.tracking.sequence import TrackingResult
 from pipeline.tracking.tree_map import TREE_MAP_COLUMNS, TreeMap
 
@@ -165,9 +165,9 @@ def write_kitti_tracking(
     ``l`` its diameter, ``x y z`` the bottom centre in the rectified camera frame) and the
     score of its last detection. ``occluded`` is always 3 (unknown).
 
-    With ``calib`` (e.g. :func:`pipeline.io.kitti.calib_from_intrinsics`) and ``image_wh`` the
+    With ``calib`` (e.g. :func:`pipeline.io.formats.kitti.calib_from_intrinsics`) and ``image_wh`` the
     2-D box and ``truncated`` come from projecting the 3-D box into image 2
-    (:func:`pipeline.io.kitti.label_from_box`). Without them, and for a box that misses the
+    (:func:`pipeline.io.formats.kitti.label_from_box`). Without them, and for a box that misses the
     image, the 2-D box is ``-1 -1 -1 -1`` and ``truncated`` is ``-1``: unknown.
 
     Parameters

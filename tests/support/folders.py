@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.io.sequence_folder import (
+from pipeline.io.sequence.folder import (
     Calibration,
     Frame,
     TreeRecord,

@@ -28,8 +28,8 @@ from app.models import Cluster, ClusterSet, ClusterSource, ClusterStatus, Sequen
 from app.services import sequences as sequence_service
 from app.services.storage import current_labels_key, sequence_store
 from pipeline.geometry.boxes import axis_aligned_from_points
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import MAP_POINTS_KEY, clusterset_ground_key, clusterset_labels_key
 
 A_IDX = list(range(25, 31))
 B_IDX = [*range(31, 37), 48]

@@ -10,7 +10,7 @@ from app.jobs.builtin import VerifyStorageParams
 from app.jobs.context import JobContext
 from app.jobs.executors import executor_scope
 from app.services import sequences as sequence_service
-from pipeline.io.arraystore import ArrayStore, verify_array
+from pipeline.store.arraystore import ArrayStore, verify_array
 
 
 def verify_sequence_storage(ctx: JobContext, params: VerifyStorageParams) -> dict[str, Any]:

@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "read_checkpoint", "write_checkpoint"]
 

@@ -31,7 +31,7 @@ from pipeline.detectors.base import TreeDetection
 from pipeline.detectors.family import DatasetStats, TrainingFrame
 from pipeline.export.manifest import read_manifest
 from pipeline.geometry.boxes import from_kitti
-from pipeline.io.kitti import read_calib_file, read_label_file, read_velodyne
+from pipeline.io.formats.kitti import read_calib_file, read_label_file, read_velodyne
 from pipeline.sparsify import SparsifyConfig
 
 __all__ = [

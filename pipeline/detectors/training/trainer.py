@@ -46,7 +46,7 @@ from pipeline.detectors.training.checkpoint import read_checkpoint, write_checkp
 from pipeline.detectors.training.config import RESUMABLE_CHANGES, TrainConfig
 from pipeline.detectors.training.dataset import dataset_stats, load_split, read_input_preparation
 from pipeline.detectors.training.metrics import EpochMetrics, range_bin_metrics
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 
 __all__ = ["TrainResult", "train"]
 

@@ -1,0 +1,43 @@
+"""Moved to :mod:`app.services.review.common`; this re-export goes in a later release (ADR 0009)."""
+
+from app.services.review.common import (
+    EDIT_ACTIONS,
+    REDO_ACTION,
+    STATE_FIELDS,
+    UNDO_ACTION,
+    Snapshot,
+    StaleWrite,
+    cas_update,
+    change_payload,
+    check_version,
+    cluster_values,
+    current_json,
+    get_cluster,
+    public,
+    require_editor,
+    same_state,
+    snapshot,
+    stale_conflict,
+    void_state,
+)
+
+__all__ = [
+    "EDIT_ACTIONS",
+    "REDO_ACTION",
+    "STATE_FIELDS",
+    "UNDO_ACTION",
+    "Snapshot",
+    "StaleWrite",
+    "cas_update",
+    "change_payload",
+    "check_version",
+    "cluster_values",
+    "current_json",
+    "get_cluster",
+    "public",
+    "require_editor",
+    "same_state",
+    "snapshot",
+    "stale_conflict",
+    "void_state",
+]

@@ -1,0 +1,7 @@
+"""Foreign formats read into (or written from) the pipeline's records.
+
+ROS bags (:mod:`~pipeline.io.formats.rosbag`, decoding :mod:`~pipeline.io.formats.pointcloud2`),
+stereo pairs (:mod:`~pipeline.io.formats.stereo`), depth images (:mod:`~pipeline.io.formats.depth`),
+pose files (:mod:`~pipeline.io.formats.poses`), point files (:mod:`~pipeline.io.formats.pointfiles`)
+and KITTI labels (:mod:`~pipeline.io.formats.kitti`).
+"""

@@ -1,0 +1,41 @@
+"""Moved to :mod:`pipeline.store.layout`; this re-export goes in a later release (ADR 0009)."""
+
+from pipeline.store.layout import (
+    FRAME_PARTS,
+    MAP_COLORS_KEY,
+    MAP_POINTS_KEY,
+    MAX_FRAME_INDEX,
+    POSES_KEY,
+    POSES_REFINED_KEY,
+    TIMESTAMPS_KEY,
+    check_frame,
+    clusterset_ground_key,
+    clusterset_labels_key,
+    detection_run_key,
+    detections_key,
+    frame_key,
+    label_set_key,
+    track_run_key,
+    validate_key,
+    validate_prefix,
+)
+
+__all__ = [
+    "FRAME_PARTS",
+    "MAP_COLORS_KEY",
+    "MAP_POINTS_KEY",
+    "MAX_FRAME_INDEX",
+    "POSES_KEY",
+    "POSES_REFINED_KEY",
+    "TIMESTAMPS_KEY",
+    "check_frame",
+    "clusterset_ground_key",
+    "clusterset_labels_key",
+    "detection_run_key",
+    "detections_key",
+    "frame_key",
+    "label_set_key",
+    "track_run_key",
+    "validate_key",
+    "validate_prefix",
+]
