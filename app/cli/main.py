@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import logging
 import sys
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, Any
 
 import typer
 
@@ -34,6 +35,8 @@ from app.cli.common import (
     plain,
     should_sentence,
 )
+from app.cli.stage_cmd import add_stage_commands
+from pipeline.stages import STAGES
 
 app = typer.Typer(
     name="arborist",
@@ -47,19 +50,30 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.add_typer(storage_cmd.app, name="storage")
-app.command("ingest")(ingest_cmd.ingest)
-app.command("simulate")(simulate_cmd.simulate)
-app.command("fuse")(pipeline_cmd.fuse)
-app.command("cluster")(pipeline_cmd.cluster)
-app.command("review")(pipeline_cmd.review)
-app.command("labels")(pipeline_cmd.labels)
-app.command("sparsify")(pipeline_cmd.sparsify)
-app.command("export")(pipeline_cmd.export)
-app.command("baseline")(pipeline_cmd.baseline)
-app.command("train")(model_cmd.train)
-app.command("detect")(model_cmd.detect)
-app.command("track")(model_cmd.track)
-app.command("evaluate")(model_cmd.evaluate)
+BESPOKE_COMMANDS: dict[str, Callable[..., Any]] = {
+    "ingest": ingest_cmd.ingest,
+    "fuse": pipeline_cmd.fuse,
+    "cluster": pipeline_cmd.cluster,
+    "labels": pipeline_cmd.labels,
+    "sparsify": pipeline_cmd.sparsify,
+    "export": pipeline_cmd.export,
+    "baseline": pipeline_cmd.baseline,
+    "train": model_cmd.train,
+    "detect": model_cmd.detect,
+    "track": model_cmd.track,
+    "evaluate": model_cmd.evaluate,
+}
+"""The stages' own commands (their services' options); any other declared stage gets a generated one."""
+
+add_stage_commands(
+    app,
+    STAGES,
+    BESPOKE_COMMANDS,
+    after={
+        "ingest": [("simulate", simulate_cmd.simulate)],
+        "cluster": [("review", pipeline_cmd.review)],
+    },
+)
 
 
 def _version(value: bool) -> None:

@@ -1,13 +1,20 @@
-"""The job kinds that ship with Arborist, registered at start-up."""
+"""The job kinds that ship with Arborist, registered at start-up: one per declared stage.
+
+The kinds are derived from :data:`pipeline.stages.STAGES` (name, description); a stage whose runs
+a service keeps names its parameter model and handler in :data:`SERVICE_JOBS`.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.jobs.registry import JobKind, register
 from app.models import Role
+from app.services.stage_runs import declared_job_params
+from pipeline.stages import STAGES, Stage, resolve
 
 
 class VerifyStorageParams(BaseModel):
@@ -26,68 +33,61 @@ class IngestParams(BaseModel):
     description: str = Field(default="", max_length=4000)
 
 
-def register_builtin() -> None:
-    """Register every built-in kind (idempotent)."""
-    from app.services.clustering import ClusterJobParams, SeedJobParams
-    from app.services.detection import BaselineJobParams
-    from app.services.exports import ExportParams
-    from app.services.labeling import LabelJobParams, SparsifyJobParams
-    from app.services.mapping import FuseJobParams
+SERVICE_JOBS: dict[str, tuple[str, str]] = {
+    "ingest": ("app.jobs.builtin:IngestParams", "app.jobs.handlers.ingest:ingest_recording"),
+    "fuse": ("app.services.mapping:FuseJobParams", "app.jobs.handlers.pipeline:fuse"),
+    "cluster": ("app.services.clustering:ClusterJobParams", "app.jobs.handlers.pipeline:cluster"),
+    "labels": ("app.services.labeling:LabelJobParams", "app.jobs.handlers.pipeline:labels"),
+    "sparsify": ("app.services.labeling:SparsifyJobParams", "app.jobs.handlers.pipeline:sparsify"),
+    "export": ("app.services.exports:ExportParams", "app.jobs.handlers.pipeline:export"),
+    "baseline": ("app.services.detection:BaselineJobParams", "app.jobs.handlers.pipeline:baseline"),
+    "train": ("app.services.model_runs:TrainSpec", "app.jobs.handlers.models:train"),
+    "detect": ("app.services.detection:DetectJobParams", "app.jobs.handlers.models:detect"),
+    "track": ("app.services.tracking:TrackJobParams", "app.jobs.handlers.models:track"),
+    "evaluate": ("app.services.evaluation:EvaluateJobParams", "app.jobs.handlers.models:evaluate"),
+    "seed-review": (
+        "app.services.clustering:SeedJobParams",
+        "app.jobs.handlers.pipeline:seed_review",
+    ),
+}
+"""Stage name -> (job parameter model, handler) of the stages whose runs a service keeps in the
+database. A declared stage not listed runs through :mod:`app.services.stage_runs`."""
 
-    register(
-        JobKind(
-            name="map.fuse",
-            params_model=FuseJobParams,
-            handler="app.jobs.handlers.pipeline:fuse",
-            required_role=Role.lead,
-            description="Fuse a sequence's posed frames into its global map (TSDF for organized frames, else voxel averaging).",
+DECLARED_STAGE_HANDLER = "app.jobs.handlers.stage:run_declared"
+
+
+def stage_job_kinds(stages: Iterable[Stage] = STAGES) -> list[JobKind]:
+    """The job kind of every stage of ``stages`` that has one (:attr:`Stage.job_kind`).
+
+    Its name and description are the stage's; its parameters and handler those of its service
+    (:data:`SERVICE_JOBS`), or, for a stage without one, the declared-stage runner's: parameters
+    generated from the stage's configuration dataclass.
+    """
+    kinds = []
+    for stage in stages:
+        if stage.job_kind is None:
+            continue
+        if stage.name in SERVICE_JOBS:
+            params_path, handler = SERVICE_JOBS[stage.name]
+            params_model = resolve(params_path)
+        else:
+            params_model, handler = declared_job_params(stage), DECLARED_STAGE_HANDLER
+        kinds.append(
+            JobKind(
+                name=stage.job_kind,
+                params_model=params_model,
+                handler=handler,
+                required_role=Role.lead,
+                description=stage.description,
+            )
         )
-    )
-    register(
-        JobKind(
-            name="map.cluster",
-            params_model=ClusterJobParams,
-            handler="app.jobs.handlers.pipeline:cluster",
-            required_role=Role.lead,
-            description="Remove the ground and cluster the map into tree candidates (new run).",
-        )
-    )
-    register(
-        JobKind(
-            name="labels.generate",
-            params_model=LabelJobParams,
-            handler="app.jobs.handlers.pipeline:labels",
-            required_role=Role.lead,
-            description="Per-frame boxes of the accepted clusters, with the visibility check.",
-        )
-    )
-    register(
-        JobKind(
-            name="frames.sparsify",
-            params_model=SparsifyJobParams,
-            handler="app.jobs.handlers.pipeline:sparsify",
-            required_role=Role.lead,
-            description="Sparsify every frame to 128 pseudo-lidar scan lines.",
-        )
-    )
-    register(
-        JobKind(
-            name="detect.baseline",
-            params_model=BaselineJobParams,
-            handler="app.jobs.handlers.pipeline:baseline",
-            required_role=Role.lead,
-            description="The paper's baseline: DBSCAN on each single frame.",
-        )
-    )
-    register(
-        JobKind(
-            name="dataset.export",
-            params_model=ExportParams,
-            handler="app.jobs.handlers.pipeline:export",
-            required_role=Role.lead,
-            description="Export labeled, sparsified sequences as a KITTI-style training set.",
-        )
-    )
+    return kinds
+
+
+def register_builtin() -> None:
+    """Register every built-in kind: one per declared stage, and ``storage.verify`` (idempotent)."""
+    for kind in stage_job_kinds(STAGES):
+        register(kind)
     register(
         JobKind(
             name="storage.verify",
@@ -97,51 +97,3 @@ def register_builtin() -> None:
             description="Check sizes and checksums of every array stored for a sequence.",
         )
     )
-    register(
-        JobKind(
-            name="sequence.ingest",
-            params_model=IngestParams,
-            handler="app.jobs.handlers.ingest:ingest_recording",
-            required_role=Role.lead,
-            description="Ingest a recording (from an import folder) as a new sequence.",
-        )
-    )
-    _register_learning_kinds()
-    register(
-        JobKind(
-            name="map.seed_review",
-            params_model=SeedJobParams,
-            handler="app.jobs.handlers.pipeline:seed_review",
-            required_role=Role.lead,
-            description="Propose the trees of a tree map (latest or given track run) as a new "
-            "clustering run, for the reviewer to correct.",
-        )
-    )
-
-
-def _register_learning_kinds() -> None:
-    """``model.train``, ``model.detect``, ``map.track``, ``map.evaluate`` (lead role)."""
-    from app.services.detection import DetectJobParams
-    from app.services.evaluation import EvaluateJobParams
-    from app.services.model_runs import TrainSpec
-    from app.services.tracking import TrackJobParams
-
-    for name, params_model, handler, description in (
-        ("model.train", TrainSpec, "train",
-         "Train a tree detector (bev|pointrcnn) on KITTI exports; resumes when re-queued."),
-        ("model.detect", DetectJobParams, "detect",
-         "Run a trained model or the baseline over frames of a sequence (a detection run)."),
-        ("map.track", TrackJobParams, "track",
-         "Track a detection run in the world frame: per-frame tracks and the tree map."),
-        ("map.evaluate", EvaluateJobParams, "evaluate",
-         "Range-binned evaluation of detectors (and their tree maps) against ground truth."),
-    ):  # fmt: skip
-        register(
-            JobKind(
-                name=name,
-                params_model=params_model,
-                handler=f"app.jobs.handlers.models:{handler}",
-                required_role=Role.lead,
-                description=description,
-            )
-        )

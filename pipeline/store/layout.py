@@ -35,6 +35,8 @@ Layout::
                                      refine_poses; the map was fused with them)
         trajectory/timestamps.npy    float64 N, seconds
         ground_truth/                copies of a simulated sequence's trees.csv, poses_true.txt
+        stages/<stage>/<artefact>.npy  an output of a declared stage (pipeline.stages) that the app
+                                     runs without a service of its own
         *.npy.meta.json              sidecar: size, sha256, shape, dtype
       exports/                      KITTI-style datasets
       models/                       detector checkpoints
@@ -59,6 +61,7 @@ __all__ = [
     "MAX_FRAME_INDEX",
     "POSES_KEY",
     "POSES_REFINED_KEY",
+    "STORED_ARTEFACTS",
     "TIMESTAMPS_KEY",
     "check_frame",
     "clusterset_ground_key",
@@ -67,6 +70,7 @@ __all__ = [
     "detections_key",
     "frame_key",
     "label_set_key",
+    "stage_output_key",
     "track_run_key",
     "validate_key",
     "validate_prefix",
@@ -82,6 +86,9 @@ MAP_COLORS_KEY = "map/colors"
 POSES_KEY = "trajectory/poses"
 POSES_REFINED_KEY = "trajectory/poses_refined"
 TIMESTAMPS_KEY = "trajectory/timestamps"
+#: Artefacts of :mod:`pipeline.stages` held in one array under a fixed key (what a declared stage
+#: without a service of its own may read).
+STORED_ARTEFACTS: Mapping[str, str] = MappingProxyType({"map": MAP_POINTS_KEY, "poses": POSES_KEY})
 
 _PART_RE = re.compile(r"[A-Za-z0-9._-]{1,200}")
 _PREFIX_RE = re.compile(r"[A-Za-z0-9._/-]*")
@@ -162,6 +169,11 @@ def _clusterset_id(value: int | np.integer[Any]) -> int:
     if value < 0:
         raise ValueError(f"clusterset id must be >= 0, got {value}")
     return int(value)
+
+
+def stage_output_key(stage: str, artefact: str) -> str:
+    """Key of an output of a declared stage run without a service: ``"stages/<stage>/<artefact>"``."""
+    return validate_key(f"stages/{stage}/{artefact}")
 
 
 def validate_key(key: object) -> str:
