@@ -25,6 +25,8 @@ from app.cli import (
     pipeline_cmd,
     simulate_cmd,
     storage_cmd,
+    task_cmd,
+    treemap_cmd,
     user_cmd,
 )
 from app.cli.common import (
@@ -50,6 +52,7 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(user_cmd.app, name="user")
 app.add_typer(jobs_cmd.app, name="jobs")
 app.add_typer(storage_cmd.app, name="storage")
+app.add_typer(task_cmd.app, name="task")
 BESPOKE_COMMANDS: dict[str, Callable[..., Any]] = {
     "ingest": ingest_cmd.ingest,
     "fuse": pipeline_cmd.fuse,
@@ -72,6 +75,7 @@ add_stage_commands(
     after={
         "ingest": [("simulate", simulate_cmd.simulate)],
         "cluster": [("review", pipeline_cmd.review)],
+        "evaluate": [("treemap", treemap_cmd.treemap)],
     },
 )
 

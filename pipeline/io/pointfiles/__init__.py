@@ -4,7 +4,9 @@ from pipeline.io.formats.pointfiles import (
     MAP_FILE,
     POINT_FILE_EXTENSIONS,
     PointFileFolderSource,
+    cloud_header_point_count,
     natural_key,
+    read_cloud_file,
     read_map_ply,
     read_point_file,
 )
@@ -13,7 +15,9 @@ __all__ = [
     "MAP_FILE",
     "POINT_FILE_EXTENSIONS",
     "PointFileFolderSource",
+    "cloud_header_point_count",
     "natural_key",
+    "read_cloud_file",
     "read_map_ply",
     "read_point_file",
 ]
