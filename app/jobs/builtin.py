@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.jobs.registry import JobKind, register
 from app.models import Role
+from app.services.inventory import InventorySpec
 from app.services.stage_runs import declared_job_params
 from pipeline.stages import STAGES, Stage, resolve
 
@@ -31,6 +32,9 @@ class IngestParams(BaseModel):
     format: str = Field(default="auto", max_length=32, description="Recording format or auto.")
     options: dict[str, Any] = Field(default_factory=dict, description="Format options.")
     description: str = Field(default="", max_length=4000)
+    inventory: InventorySpec | None = Field(
+        default=None, description="An optional field inventory (ground truth) to store with it."
+    )
 
 
 SERVICE_JOBS: dict[str, tuple[str, str]] = {

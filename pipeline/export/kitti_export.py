@@ -65,6 +65,7 @@ from pipeline.labels import FrameLabel
 from pipeline.sparsify import SparsifyConfig
 from pipeline.store.arraystore import ArrayStore
 from pipeline.store.atomic import fsync_dir, sync_tree, write_atomic
+from pipeline.store.fence import check_fence
 from pipeline.store.layout import MAX_FRAME_INDEX, frame_key
 
 __all__ = [
@@ -330,6 +331,7 @@ def export_kitti(
         # The staged files were written without per-file fsyncs: one flush makes the whole tree
         # durable before the rename publishes it.
         sync_tree(tmp)
+        check_fence()
         os.replace(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
