@@ -110,6 +110,13 @@ def serve(
     worker: Annotated[
         bool, typer.Option("--worker/--no-worker", help="Run a job worker in the server process.")
     ] = True,
+    access_log: Annotated[
+        bool,
+        typer.Option(
+            "--access-log/--no-access-log",
+            help="Log every HTTP request (off by default: it costs a tenth of a request's time).",
+        ),
+    ] = False,
 ) -> None:
     """Run the web server (dashboard and API), with an in-process job worker by default."""
     import uvicorn
@@ -125,7 +132,12 @@ def serve(
     typer.echo(
         f"Arborist {__version__} on http://{bind_host}:{bind_port}/  (data: {settings.data_dir})"
     )
-    uvicorn.run(application, host=bind_host, port=bind_port, log_level="info")
+    # Idle keep-alive connections are kept 30 s (uvicorn's default 5 s races with clients that reuse
+    # a connection after a pause: "server disconnected without sending a response").
+    uvicorn.run(
+        application, host=bind_host, port=bind_port, log_level="info", access_log=access_log,
+        timeout_keep_alive=30,
+    )  # fmt: skip
 
 
 @app.command("worker")
