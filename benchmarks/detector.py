@@ -92,7 +92,7 @@ from pipeline.evaluation.range_bins import (
 )
 from pipeline.evaluation.report import EvaluationReport, build_report, write_report
 from pipeline.evaluation.truth import frame_truth, world_trees
-from pipeline.io.sequence_folder import read_poses, read_sequence_folder
+from pipeline.io.sequence.folder import read_poses, read_sequence_folder
 from pipeline.tracking import FieldOfView, TrackerConfig, TrackingResult, track_sequence
 
 #: The ``arborist`` command of this checkout (the interpreter running the benchmark, so that a

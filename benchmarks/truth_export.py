@@ -7,7 +7,7 @@ is labelled (and how far the auto-labels hold it back). Per simulated sequence f
 
 1. every frame sparsified with the default :class:`~pipeline.sparsify.SparsifyConfig` (the
    paper's 128 lines) and the folder's camera, written to an
-   :class:`~pipeline.io.arraystore.ArrayStore` below ``OUT/stores/``;
+   :class:`~pipeline.store.arraystore.ArrayStore` below ``OUT/stores/``;
 2. labels: :func:`pipeline.evaluation.truth.frame_truth` (trees whose trunk the frame shows, true
    camera frame, diameter at breast height), as upright boxes standing on the local ground (the
    2nd percentile of the sparse points' heights within 1 m of the trunk, else the frame's) and
@@ -34,10 +34,10 @@ from pipeline.evaluation.truth import frame_truth, world_trees
 from pipeline.export import ExportConfig, ExportSequence, export_kitti
 from pipeline.export.sparsify_record import write_sparsify_record
 from pipeline.geometry.boxes import Box3D
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.labels import FrameLabel
 from pipeline.sparsify import SparsifyConfig, sparsify
+from pipeline.store.arraystore import ArrayStore
 
 GROUND_RADIUS_M = 1.0
 

@@ -51,4 +51,4 @@ _SCRIPT = """<script id="arborist-hide-dev-panel">
 </script>"""
 
 REVIEW_PAGE_HEAD = _STYLE + _SCRIPT
-"""Inserted into the ``<head>`` of viser's page by ``app.api.routes.review_view``."""
+"""Inserted into the ``<head>`` of viser's page by ``app.api.routes.review_proxy``."""

@@ -34,8 +34,8 @@ from app.services.errors import InvalidInput
 from app.services.storage import sequence_store
 from pipeline.ingest.open import detect_format
 from pipeline.io.formats.map_cloud import PROVIDED_POINTS_KEY, read_map_cloud
-from pipeline.io.layout import MAP_POINTS_KEY
-from pipeline.io.sequence_folder import Frame, frame_path, write_frame
+from pipeline.io.sequence.folder import Frame, frame_path, write_frame
+from pipeline.store.layout import MAP_POINTS_KEY
 from tests.conftest import bearer
 from tests.support.clouds import ORIGIN, TREES, plot_cloud, write_laz
 from tests.support.folders import H, W, make_folder

@@ -34,8 +34,8 @@ from pipeline.detectors.base import TreeDetection
 from pipeline.evaluation.truth import FrameTruth, TruthTrees
 from pipeline.executor import Executor
 from pipeline.io.formats.inventory import Inventory, read_stored_inventory
-from pipeline.io.layout import label_set_key
 from pipeline.labels import labels_from_array
+from pipeline.store.layout import label_set_key
 
 if TYPE_CHECKING:
     from pipeline.tracking import TrackingResult

@@ -13,7 +13,6 @@ import numpy as np
 from pipeline.executor import Executor, SerialExecutor
 from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.source import SequenceSource
-from pipeline.io.arraystore import ArrayStore
 from pipeline.io.formats.map_cloud import (
     PROVIDED_COLORS_KEY,
     PROVIDED_POINTS_KEY,
@@ -23,7 +22,8 @@ from pipeline.io.formats.map_cloud import (
     find_map_cloud,
     read_map_cloud,
 )
-from pipeline.io.layout import (
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import (
     MAP_COLORS_KEY,
     MAP_POINTS_KEY,
     MAX_FRAME_INDEX,

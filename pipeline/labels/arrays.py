@@ -1,4 +1,4 @@
-"""Per-frame labels as one array (for the :class:`~pipeline.io.arraystore.ArrayStore`) and back."""
+"""Per-frame labels as one array (for the :class:`~pipeline.store.arraystore.ArrayStore`) and back."""
 
 from __future__ import annotations
 

@@ -21,8 +21,12 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.ingest.limits import IngestLimits
-from pipeline.io.pointfiles import POINT_FILE_EXTENSIONS, cloud_header_point_count, read_cloud_file
-from pipeline.io.sequence_folder import Frame
+from pipeline.io.formats.pointfiles import (
+    POINT_FILE_EXTENSIONS,
+    cloud_header_point_count,
+    read_cloud_file,
+)
+from pipeline.io.sequence.folder import Frame
 
 __all__ = [
     "MAP_CLOUD_FILES",
@@ -100,7 +104,7 @@ def read_map_cloud(path: Path, limits: IngestLimits | None = None) -> MapCloud:
         Naming the file: unreadable, fewer than 3 finite points, too large, or coordinates out
         of bounds.
     """
-    from pipeline.io.pointfiles import read_map_ply
+    from pipeline.io.formats.pointfiles import read_map_ply
 
     bounds = limits or IngestLimits()
     p = Path(path)

@@ -4,7 +4,7 @@ What a map-only recording (a TLS or ALS plot) yields once reviewed, and what any
 yields without a detector: one row per accepted tree. Coordinates are metres in the recording's
 own frame: the map's ``origin_m`` (see :mod:`pipeline.io.formats.map_cloud`) is added back, so a
 georeferenced cloud gives georeferenced trees. Files are written atomically
-(:func:`pipeline.io.atomic.write_atomic`).
+(:func:`pipeline.store.atomic.write_atomic`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 
 __all__ = [
     "REVIEWED_TREE_COLUMNS",
