@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.cluster.geometry import TreeGeometry
-from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map
+from pipeline.cluster.run import ClusterConfig, ClusteringResult
 from pipeline.evaluation.detection import dbh_errors, detection_metrics, match_clusters
 from pipeline.evaluation.labels import (
     bottom_errors,
@@ -40,11 +40,12 @@ from pipeline.evaluation.labels import (
 from pipeline.ingest.open import open_source
 from pipeline.ingest.source import SequenceSource
 from pipeline.io.sequence.folder import read_sequence_folder
-from pipeline.labels import FrameLabel, LabelConfig, label_sequence, prepare_clusters
-from pipeline.mapping.fusion import FusionConfig, fuse_frames
+from pipeline.labels import FrameLabel, LabelConfig, prepare_clusters
+from pipeline.mapping.fusion import FusionConfig
 from pipeline.sim.camera import CameraIntrinsics
 from pipeline.sim.scene import Scene
 from pipeline.sim.truth import seen_trunks
+from pipeline.stages import stage_named
 
 __all__ = ["PipelineRun", "QualityReport", "evaluate_run", "run_pipeline", "tree_foot"]
 
@@ -52,6 +53,9 @@ Log = Callable[[str], None]
 #: The ground-truth trunk surface starts this high above the tree's base: the paper's clustering
 #: removes everything within 0.5 m of the ground plane (RANSAC distance) with the ground.
 GROUND_CLEARANCE_M = 0.5
+#: The declared stages :func:`run_pipeline` runs, in order (the reviewer's "accept all" between
+#: cluster and labels).
+RUN_STAGES = ("fuse", "cluster", "labels")
 
 
 def _frame(source: SequenceSource, index: int) -> tuple[npt.NDArray[np.float32], None]:
@@ -93,16 +97,21 @@ def run_pipeline(
     labels: LabelConfig,
     log: Log = _quiet,
 ) -> PipelineRun:
-    """Open, fuse, cluster and label ``folder`` with the given configurations."""
+    """Open, fuse, cluster and label ``folder`` with the given configurations.
+
+    The stages' functions are those of the declaration (:data:`pipeline.stages.STAGES`), so the
+    runner scores what the app runs.
+    """
+    fuse, cluster_fn, label_fn = (stage_named(n).resolve_function() for n in RUN_STAGES)
     seconds: dict[str, float] = {}
     source = open_source(Path(folder))
     poses = np.asarray(source.poses, dtype=np.float64)
     t0 = time.perf_counter()
-    fused = fuse_frames(partial(_frame, source), poses, config=fusion)
+    fused = fuse(partial(_frame, source), poses, config=fusion)
     seconds["fuse"] = time.perf_counter() - t0
     log(f"fused {len(poses)} frames: {len(fused.points)} map points ({seconds['fuse']:.0f} s)")
     t0 = time.perf_counter()
-    result = cluster_map(fused.points, cluster)
+    result = cluster_fn(fused.points, cluster)
     seconds["cluster"] = time.perf_counter() - t0
     ids = [c.label for c in result.proposed]
     log(f"clustered: {len(ids)} proposed, {len(result.clusters) - len(ids)} candidates "
@@ -110,7 +119,7 @@ def run_pipeline(
     t0 = time.perf_counter()
     hulls = prepare_clusters(fused.points, result.labels, ids) if ids else {}
     feet = {c.label: tree_foot(c.geometry) for c in result.proposed}
-    per_frame = label_sequence(hulls, poses, partial(_points, source), config=labels, feet=feet)
+    per_frame = label_fn(hulls, poses, partial(_points, source), config=labels, feet=feet)
     seconds["labels"] = time.perf_counter() - t0
     return PipelineRun(Path(folder), fusion, fused.points, result, per_frame, poses, seconds)
 
