@@ -98,7 +98,8 @@ def test_job_kinds_are_the_stages_kinds(runtime: Runtime) -> None:
     derived = {k.name: k for k in stage_job_kinds(STAGES)}
     assert set(derived) == {s.job_kind for s in STAGES if s.job_kind}
     registered = {k.name: k for k in all_kinds()}
-    assert set(registered) == set(derived) | {"storage.verify"}
+    # other tests register kinds of their own in the process-wide registry: a superset
+    assert set(derived) | {"storage.verify"} <= set(registered)
     for stage in STAGES:
         if stage.job_kind:
             assert registered[stage.job_kind].description == stage.description

@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from app.models import Role
 from app.services.errors import InvalidInput
+from app.services.schema import invalid_input
 
 __all__ = ["Handler", "JobKind", "NoParams", "all_kinds", "get_kind", "register", "unregister"]
 
@@ -47,13 +48,7 @@ class JobKind:
         try:
             model = self.params_model.model_validate(params or {})
         except ValidationError as exc:
-            problems = "; ".join(
-                f"{'.'.join(str(p) for p in err['loc']) or 'params'}: {err['msg']}"
-                for err in exc.errors()
-            )
-            raise InvalidInput(
-                f"invalid parameters for job kind {self.name!r}: {problems}"
-            ) from exc
+            raise invalid_input(exc, what=f"job kind {self.name!r}") from exc
         return model.model_dump(mode="json")
 
     def resolve_handler(self) -> Handler:
