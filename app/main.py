@@ -23,14 +23,14 @@ from app.api.routes import (
     jobs,
     models,
     review,
-    review_view,
+    review_proxy,
     sequence_status,
     sequences,
     tasks,
     users,
 )
 from app.api.routes.pages import LOGIN_PATHS, install_pages
-from app.api.routes.review_view import LazyReviewHub, ReviewHubPort
+from app.api.routes.review_proxy import LazyReviewHub, ReviewHubPort
 from app.api.security import SecurityHeadersMiddleware, document_error_bodies
 from app.runtime import Runtime
 from app.services.auth import LoginThrottle
@@ -99,7 +99,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool | None = 
         window_s=resolved.login_window_s,
     )
     for module in (
-        health, auth, users, sequence_status, sequences, clusters, review, review_view, datasets,
+        health, auth, users, sequence_status, sequences, clusters, review, review_proxy, datasets,
         jobs, audit, models, evaluations, tasks, inventory,
     ):  # fmt: skip
         app.include_router(module.router)

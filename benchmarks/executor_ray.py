@@ -37,7 +37,7 @@ def _stages(recording: Path, data_dir: Path, executor: Any) -> tuple[dict[str, f
     from app.runtime import Runtime
     from app.services import ingest, mapping
     from app.settings import Settings
-    from pipeline.io.layout import MAP_POINTS_KEY
+    from pipeline.store.layout import MAP_POINTS_KEY
 
     runtime = Runtime.open(Settings(data_dir=data_dir, executor="serial"))
     seconds: dict[str, float] = {}

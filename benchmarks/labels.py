@@ -4,7 +4,7 @@ Two tables (issue 11 items 1 and 8), against the simulator's truth on a held-out
 (default 20 m, 15 stems, seed 7, drifted poses):
 
 ``--table labels`` (default): one recording (default 1280 x 720, every 5th frame) goes through the
-pipeline with the app's default parameters (:func:`pipeline.evaluation.plot.run_pipeline`: fuse to
+pipeline with the app's default parameters (:func:`pipeline.evaluation.pipeline_run.run_pipeline`: fuse to
 4.5 m, cluster, label every proposed cluster), which is BEFORE (the fused map's clusters only, as
 before far discovery), and then through far discovery (:func:`pipeline.cluster.far_run.
 find_far_trees`, 15 m) whose trees are labelled too: AFTER (near + far labels). A tree counts in a
@@ -58,10 +58,10 @@ from pipeline.cluster.far import FarCamera, FarTree
 from pipeline.cluster.far_run import far_tree_feet, far_tree_hulls, find_far_trees
 from pipeline.evaluation.detection import match_clusters
 from pipeline.evaluation.labels import bottom_errors
-from pipeline.evaluation.plot import PipelineRun, evaluate_run, run_pipeline
+from pipeline.evaluation.pipeline_run import PipelineRun, evaluate_run, run_pipeline
 from pipeline.geometry.transforms import apply, invert
 from pipeline.ingest.open import open_source
-from pipeline.io.sequence_folder import read_sequence_folder
+from pipeline.io.sequence.folder import read_sequence_folder
 from pipeline.labels import FrameLabel, label_sequence
 from pipeline.sim import SimConfig, build_scene, generate_sequence
 from pipeline.sim.scene import BREAST_HEIGHT_M, Scene

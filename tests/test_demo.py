@@ -8,7 +8,7 @@ from app.cli.demo import DEMO_SEQUENCE, prepare_admin, prepare_plot
 from app.runtime import Runtime
 from app.services import auth, clustering
 from app.services import sequences as sequence_service
-from app.services.review_progress import review_progress
+from app.services.review.progress import review_progress
 from tests.support.pipeline import SMALL_SIM
 
 

@@ -21,7 +21,7 @@ from app.models import AuditEvent, JobStatus, utcnow
 from app.runtime import Runtime
 from app.services import audit
 from app.services import jobs as job_service
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 from tests.support.jobkinds import register_test_kinds
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,9 +21,9 @@ from pipeline.ingest.headers import (
 )
 from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.run import ingest_source
-from pipeline.io.pointfiles import PointFileFolderSource
-from pipeline.io.rosbag import RosbagSource
-from pipeline.io.sequence_folder import write_poses
+from pipeline.io.formats.pointfiles import PointFileFolderSource
+from pipeline.io.formats.rosbag import RosbagSource
+from pipeline.io.sequence.folder import write_poses
 from tests.test_io_rosbag import _simple_bag
 
 HUGE = 10**12

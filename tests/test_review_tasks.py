@@ -24,8 +24,9 @@ from app.models import (
     User,
 )
 from app.runtime import Runtime
-from app.services import review, review_progress, review_tasks
+from app.services import review, review_tasks
 from app.services.errors import Conflict, InvalidInput, NotFound, PermissionDenied
+from app.services.review import progress as review_progress
 from app.services.sequences import get_sequence
 from app.settings import get_settings
 from tests.conftest import bearer, make_user

@@ -19,7 +19,7 @@ from app.services import sequences as sequence_service
 from app.services import users as user_service
 from app.services.errors import NotFound
 from app.services.passwords import generate_password
-from app.services.review_progress import review_progress
+from app.services.review.progress import review_progress
 from app.services.storage import ProgressCallback
 from app.settings import get_settings
 from pipeline.sim import CameraIntrinsics, SceneConfig, SimConfig, generate_sequence

@@ -10,7 +10,7 @@ for the handler's thread:
   number and worker; otherwise the commit raises :class:`~app.services.jobs.StaleAttempt` and
   nothing is written. The fence locks the row until the commit, so a re-queue cannot slip between
   the check and the commit.
-* every file or folder moved into its final place (:func:`pipeline.io.fence.check_fence`) first
+* every file or folder moved into its final place (:func:`pipeline.store.fence.check_fence`) first
   runs :meth:`app.jobs.context.JobContext.check_fence`: a stale attempt's files never replace a newer
   attempt's.
 
@@ -30,7 +30,7 @@ from sqlmodel import Session as SQLModelSession
 
 from app.jobs.context import SKIP_COMMIT_FENCE, JobContext
 from app.services import jobs as job_service
-from pipeline.io.fence import fenced
+from pipeline.store.fence import fenced
 
 _CURRENT: ContextVar[JobContext | None] = ContextVar("arborist_job_attempt", default=None)
 

@@ -89,7 +89,7 @@ class TaskReviewer(SQLModel):
 
 class TaskProgress(SQLModel):
     """Counts of a task's clusters in the latest run (see
-    :func:`app.services.review_progress.count_review`)."""
+    :func:`app.services.review.progress.count_review`)."""
 
     total: int = Field(description="Clusters to decide on: proposed, accepted and deleted.")
     reviewed: int

@@ -30,10 +30,10 @@ from pipeline.ingest.limits import IngestLimits
 from pipeline.ingest.open import open_source
 from pipeline.ingest.run import IngestSummary, ingest_map, ingest_source
 from pipeline.ingest.source import SequenceSource
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.fence import check_fence
 from pipeline.io.formats.map_cloud import MapCloudSource
-from pipeline.io.layout import MAP_POINTS_KEY
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.fence import check_fence
+from pipeline.store.layout import MAP_POINTS_KEY
 
 log = logging.getLogger(__name__)
 

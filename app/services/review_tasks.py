@@ -2,7 +2,7 @@
 
 Roles: leads and admins create, list every task, reopen and delete; annotators and viewers see and
 complete only their own tasks. ``actor_role=None`` is a trusted caller (the command line). Counts
-come from :mod:`app.services.review_progress`; who decided on a cluster is its ``reviewed_by_id``
+come from :mod:`app.services.review.progress`; who decided on a cluster is its ``reviewed_by_id``
 (and, in full, the audit log).
 """
 
@@ -29,8 +29,8 @@ from app.models import (
 from app.services import audit
 from app.services.clustering import latest_cluster_set, list_clusters
 from app.services.errors import Conflict, InvalidInput, NotFound, PermissionDenied
-from app.services.review_common import StaleWrite, cas_update, snapshot, stale_conflict
-from app.services.review_progress import count_review, task_clusters, task_counts
+from app.services.review.common import StaleWrite, cas_update, snapshot, stale_conflict
+from app.services.review.progress import count_review, task_clusters, task_counts
 from app.services.sequences import get_sequence
 from app.services.users import get_user, get_user_by_name
 

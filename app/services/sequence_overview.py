@@ -15,11 +15,11 @@ import numpy as np
 from sqlmodel import Session, col, select
 
 from app.models import Cluster, ClusterSet, Dataset, LabelSet, Sequence, SequenceStatus
-from app.services.review_progress import review_progress
+from app.services.review.progress import review_progress
 from app.services.sequences import get_sequence, storage_path
 from pipeline.export.sparsify_record import SPARSIFY_RECORD_PATH
-from pipeline.io.arraystore import ArrayStore
-from pipeline.io.layout import MAP_POINTS_KEY
+from pipeline.store.arraystore import ArrayStore
+from pipeline.store.layout import MAP_POINTS_KEY
 
 
 @dataclass(frozen=True)

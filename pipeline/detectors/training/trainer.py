@@ -58,7 +58,7 @@ from pipeline.detectors.training.metrics import (
     range_bin_metrics,
     remove_range_bias,
 )
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 
 __all__ = ["TrainResult", "train"]
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.io.atomic import write_atomic
+from pipeline.store.atomic import write_atomic
 
 __all__ = [
     "DBH_UNITS",
