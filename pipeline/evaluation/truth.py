@@ -46,6 +46,7 @@ Which trees a frame shows (``method``)
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -347,23 +348,16 @@ def frame_truth(
     n_frames = len(_store_frame_indices(root))
     poses = _true_poses(root, n_frames)
     load = StoredFrames(str(root))
-    return {
-        i: _frame_truth(
-            trees,
-            _point_counts(
-                trees,
-                load.points(i),
-                poses[i],
-                surface_tolerance_m,
-                height_band_m,
-                depth_tolerance_per_m,
-            ),
-            poses[i],
-            min_trunk_points,
-            "points",
-        )
-        for i in indices
-    }
+    return _points_truth(
+        trees,
+        load,
+        poses,
+        indices,
+        min_trunk_points=min_trunk_points,
+        surface_tolerance_m=surface_tolerance_m,
+        height_band_m=height_band_m,
+        depth_tolerance_per_m=depth_tolerance_per_m,
+    )
 
 
 def inventory_trees(inventory: Inventory) -> TruthTrees:
@@ -404,23 +398,16 @@ def frame_truth_of_trees(
     poses = np.asarray(ArrayStore(root).read(POSES_KEY), dtype=np.float64)
     indices = _select(_store_frame_indices(root), frames, root)
     load = StoredFrames(str(root))
-    return {
-        i: _frame_truth(
-            trees,
-            _point_counts(
-                trees,
-                load.points(i),
-                poses[i],
-                surface_tolerance_m,
-                height_band_m,
-                depth_tolerance_per_m,
-            ),
-            poses[i],
-            min_trunk_points,
-            "points",
-        )
-        for i in indices
-    }
+    return _points_truth(
+        trees,
+        load,
+        poses,
+        indices,
+        min_trunk_points=min_trunk_points,
+        surface_tolerance_m=surface_tolerance_m,
+        height_band_m=height_band_m,
+        depth_tolerance_per_m=depth_tolerance_per_m,
+    )
 
 
 def _frame_truth(
@@ -490,3 +477,35 @@ def _point_counts(
         best[idx[take]] = gap[take]
         owner[idx[take]] = t
     return np.bincount(owner[owner >= 0], minlength=len(trees)).astype(np.int64)
+
+
+def _points_truth(
+    trees: TruthTrees,
+    load: StoredFrames,
+    poses: npt.NDArray[np.float64],
+    indices: Iterable[int],
+    *,
+    min_trunk_points: int,
+    surface_tolerance_m: float,
+    height_band_m: float,
+    depth_tolerance_per_m: float,
+) -> dict[int, FrameTruth]:
+    """Per stored frame ``i`` of ``indices``: the trees it shows by their points near the trunk
+    surface (``"points"`` method), in the camera frame of ``poses[i]`` (4 x 4, camera -> world)."""
+    return {
+        i: _frame_truth(
+            trees,
+            _point_counts(
+                trees,
+                load.points(i),
+                poses[i],
+                surface_tolerance_m,
+                height_band_m,
+                depth_tolerance_per_m,
+            ),
+            poses[i],
+            min_trunk_points,
+            "points",
+        )
+        for i in indices
+    }

@@ -31,7 +31,7 @@ def _add_user(server: Server, name: str, role: str) -> None:
         [sys.executable, "-m", "app.cli.main", "user", "add", name, "--role", role,
          "--password-stdin"],
         input=f"{PASSWORD}\n", capture_output=True, text=True, cwd=REPO_ROOT,
-        env=_server_env(server.data_dir), timeout=120, check=False,
+        env=_server_env(server.data_dir, server.database_url), timeout=120, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
 
