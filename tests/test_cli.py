@@ -81,9 +81,9 @@ def test_user_add_generated_and_stdin_passwords(tmp_path: Path) -> None:
 def test_db_upgrade_current_downgrade(tmp_path: Path) -> None:
     up = run_cli(tmp_path, "db", "upgrade")
     assert up.returncode == 0, up.stderr
-    assert "database at revision 0005" in up.stdout
+    assert "database at revision 0006_review_tasks" in up.stdout
     current = run_cli(tmp_path, "db", "current")
-    assert "current: 0005" in current.stdout
+    assert "current: 0006_review_tasks" in current.stdout
     down = run_cli(tmp_path, "db", "downgrade", "base")
     assert "database at revision base" in down.stdout
 

@@ -297,7 +297,11 @@ def test_remeasuring_with_the_runs_ground_matches_the_pipeline(
         session, data_dir=runtime.settings.data_dir, cluster_set_id=run.id or 0
     )
     agreeing = 0
+    with pytest.raises(InvalidInput, match="no map points"):  # e.g. a far tree's cluster
+        arrays.measure(np.zeros(arrays.labels.shape, dtype=bool))
     for c in clustering_rows(session, run.id or 0):
+        if not np.any(arrays.labels == c.label):
+            continue  # a far tree: measured from the long-range map, it holds no map points
         geometry = arrays.measure(arrays.labels == c.label)
         assert geometry.point_count == c.point_count
         assert geometry.base_z_m == pytest.approx(c.base_z_m, abs=0.03)

@@ -43,7 +43,7 @@ from pipeline.cluster.far_run import find_far_trees
 from pipeline.cluster.run import ClusterConfig, ClusteringResult, cluster_map, remove_ground
 from pipeline.cluster.seed import SeedConfig, SeededTree, clusters_from_tree_map
 from pipeline.executor import Executor
-from pipeline.geometry.boxes import axis_aligned_from_points
+from pipeline.geometry.boxes import Box3D, axis_aligned_from_points
 from pipeline.ground.ransac import RansacConfig
 from pipeline.ground.terrain import TerrainConfig
 from pipeline.store.arraystore import ArrayStore
@@ -254,8 +254,8 @@ def _far_row(cluster_set_id: int, label: int, tree: FarTree) -> Cluster:
         status=ClusterStatus.proposed,
         run_status=ClusterStatus.proposed,
         source=ClusterSource.auto,
-        box_cx=x, box_cy=y, box_cz=tree.base_z_m + height / 2,
-        box_dx=tree.diameter_m, box_dy=tree.diameter_m, box_dz=height, box_yaw=0.0,
+        **box_columns(Box3D(x, y, tree.base_z_m + height / 2,
+                            tree.diameter_m, tree.diameter_m, height, 0.0)),
         point_count=tree.point_count,
         diameter_m=tree.diameter_m,
         height_m=height,

@@ -118,6 +118,11 @@ class RunArrays:
     def measure(self, mask: npt.NDArray[np.bool_]) -> TreeGeometry:
         """Box, base, height, trunk position and DBH of the points under ``mask``."""
         points = self.points[mask]
+        if len(points) == 0:
+            raise InvalidInput(
+                "cannot measure the cluster: it holds no map points (a far tree is measured "
+                "from the long-range map; draw its box instead)"
+            )
         try:
             return measure_cluster(points, ground_height=self.ground_height(points))
         except ValueError as exc:
